@@ -1,0 +1,393 @@
+//! Piecewise-exact exponential integration with located mode switches.
+//!
+//! Inside one spring mode the plant is `dx/dt = A x + c + b·te − d·Tl(ωw)`: affine but for the
+//! drag, which is tiny at driveline speeds. Over a substep of length `h` with `te` held, the
+//! affine part is propagated exactly by `x ← Φ x + Γc + Γb·te` (`Φ = e^{Ah}`, `Γ = ∫₀ʰ e^{As} ds`,
+//! precomputed per mode), and the drag by the trapezoidal rule on `Γd` (local error O(h³)). So the
+//! stiff −11 800 s⁻¹ mode costs nothing and the substep is limited only by mode switches: when a
+//! clutch or backlash twist leaves its region during a substep, the exit time is found (cubic
+//! Hermite estimate from the endpoint twists and rates, then Newton on the exact propagator), the
+//! state is propagated exactly to it, and the rest of the substep continues in the new mode.
+
+use nalgebra::SMatrix;
+
+use super::{Integrator, substeps};
+use crate::model::{Driveline, Matrix, Mode, State, idx};
+use crate::spring::{Region, SpringLaw};
+
+/// Exact propagator of one mode's affine dynamics over a fixed interval.
+#[derive(Clone, Debug)]
+pub struct ModePropagator {
+    /// `e^{A dt}`.
+    pub phi: Matrix,
+    /// `Γ c`: the mode's spring offsets integrated over the interval.
+    pub gc: State,
+    /// `Γ b`: response to one N·m of held engine torque.
+    pub gb: State,
+    /// `Γ d`: response to one N·m of held drag torque (subtracted).
+    pub gd: State,
+}
+
+impl ModePropagator {
+    /// The propagator of `model` in `mode` over `dt` seconds (one 10×10 matrix exponential of
+    /// the system augmented with its three constant inputs).
+    pub fn new(model: &Driveline, mode: Mode, dt: f64) -> Self {
+        let (a, c) = model.affine(mode);
+        let mut m = SMatrix::<f64, 10, 10>::zeros();
+        m.fixed_view_mut::<7, 7>(0, 0).copy_from(&(a * dt));
+        m.fixed_view_mut::<7, 1>(0, 7).copy_from(&(c * dt));
+        m.fixed_view_mut::<7, 1>(0, 8).copy_from(&(model.torque_input() * dt));
+        m.fixed_view_mut::<7, 1>(0, 9).copy_from(&(model.drag_input() * dt));
+        let e = m.exp();
+        Self {
+            phi: e.fixed_view::<7, 7>(0, 0).into_owned(),
+            gc: e.fixed_view::<7, 1>(0, 7).into_owned(),
+            gb: e.fixed_view::<7, 1>(0, 8).into_owned(),
+            gd: e.fixed_view::<7, 1>(0, 9).into_owned(),
+        }
+    }
+
+    /// The state after the interval, starting from `x` under held `te`; `drag` is the drag factor
+    /// `½ Cd ρ A rw³`.
+    #[inline]
+    pub fn apply(&self, drag: f64, x: &State, te: f64) -> State {
+        let w = idx::WHEEL_SPEED;
+        let tl0 = drag * x[w] * x[w].abs();
+        let pred = self.phi * x + self.gc + self.gb * te - self.gd * tl0;
+        let tl1 = drag * pred[w] * pred[w].abs();
+        pred - self.gd * (0.5 * (tl1 - tl0))
+    }
+}
+
+/// The two nonlinear elements, by the twist they act on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Element {
+    Clutch,
+    Backlash,
+}
+
+impl Element {
+    const BOTH: [Element; 2] = [Element::Clutch, Element::Backlash];
+
+    fn twist_index(self) -> usize {
+        match self {
+            Element::Clutch => idx::CLUTCH_TWIST,
+            Element::Backlash => idx::BACKLASH_TWIST,
+        }
+    }
+}
+
+/// A located exit from a spring region during a segment.
+#[derive(Clone, Copy, Debug)]
+struct Exit {
+    element: Element,
+    /// Fraction of the segment at which the exit happens, in (0, 1].
+    s: f64,
+    boundary: f64,
+    next: Region,
+}
+
+/// At most this many mode switches are located inside one substep; beyond that (a pathological
+/// chatter) the substep finishes in its current mode.
+const MAX_EVENTS: usize = 16;
+/// Samples of the cubic twist estimate searched for a boundary crossing.
+const SCAN_POINTS: usize = 16;
+
+/// The production integrator: exact per-mode propagation with located mode switches.
+#[derive(Clone, Debug)]
+pub struct PiecewiseExact {
+    model: Driveline,
+    h: f64,
+    /// Propagators over `h`, indexed by [`Mode::index`]; `None` for modes this twin cannot reach.
+    table: Vec<Option<ModePropagator>>,
+    locate_events: bool,
+}
+
+impl PiecewiseExact {
+    /// Default substep [s]: one output sample at 1 kHz, a tenth of the 10 ms control period.
+    pub const DEFAULT_SUBSTEP: f64 = 1e-3;
+
+    /// The integrator for `model` with substeps of at most `h` seconds.
+    pub fn new(model: Driveline, h: f64) -> Self {
+        let table = Self::table_for(&model, h);
+        Self { model, h, table, locate_events: true }
+    }
+
+    /// Takes each substep wholly in the mode it starts in (no switch location); only for
+    /// measuring what the location buys.
+    pub fn without_events(mut self) -> Self {
+        self.locate_events = false;
+        self
+    }
+
+    fn table_for(model: &Driveline, h: f64) -> Vec<Option<ModePropagator>> {
+        let mut table = vec![None; Mode::COUNT];
+        for mode in model.modes() {
+            table[mode.index()] = Some(ModePropagator::new(model, mode, h));
+        }
+        table
+    }
+
+    /// The rate of change of an element's twist (a relative speed) at `x`.
+    #[inline]
+    fn twist_rate(&self, element: Element, x: &State) -> f64 {
+        match element {
+            Element::Clutch => x[idx::ENGINE_SPEED] - x[idx::TRANS_SPEED],
+            Element::Backlash => x[idx::TRANS_SPEED] / self.model.params.tr - x[idx::COUPLING_SPEED],
+        }
+    }
+
+    fn law(&self, element: Element) -> &SpringLaw {
+        match element {
+            Element::Clutch => &self.model.clutch,
+            Element::Backlash => &self.model.backlash,
+        }
+    }
+
+    /// One substep of length `hs` from `x`, with `full` giving the propagator over `hs` per mode.
+    #[inline]
+    fn substep(&self, x: &mut State, hs: f64, te: f64, full: &mut Propagators<'_>) {
+        let drag = self.model.params.drag_coefficient();
+        let mut mode = self.model.mode_of(x);
+        let first = full.get(&self.model, mode).apply(drag, x, te);
+        if !self.locate_events {
+            *x = first;
+            return;
+        }
+        let Some(mut exit) = self.first_exit(mode, x, &first, hs) else {
+            *x = first;
+            return;
+        };
+        // Slow path: at least one switch inside this substep.
+        let mut t = 0.0;
+        for _ in 0..MAX_EVENTS {
+            let rem = hs - t;
+            let (tau, xe) = self.propagate_to_exit(mode, x, te, rem, exit);
+            *x = xe;
+            t += tau;
+            match exit.element {
+                Element::Clutch => mode.clutch = exit.next,
+                Element::Backlash => mode.backlash = exit.next,
+            }
+            let rem = hs - t;
+            if rem <= 1e-15 * hs {
+                return;
+            }
+            let end = ModePropagator::new(&self.model, mode, rem).apply(drag, x, te);
+            match self.first_exit(mode, x, &end, rem) {
+                Some(next) => exit = next,
+                None => {
+                    *x = end;
+                    return;
+                }
+            }
+        }
+        let rem = hs - t;
+        *x = ModePropagator::new(&self.model, mode, rem).apply(drag, x, te);
+    }
+
+    /// The earliest region exit of either element on the segment `x0 → x1` of length `h`, judged
+    /// on each twist's cubic Hermite interpolant (exact endpoints and rates).
+    fn first_exit(&self, mode: Mode, x0: &State, x1: &State, h: f64) -> Option<Exit> {
+        let mut best: Option<Exit> = None;
+        for element in Element::BOTH {
+            let law = self.law(element);
+            if matches!(law, SpringLaw::Linear { .. }) {
+                continue;
+            }
+            let region = match element {
+                Element::Clutch => mode.clutch,
+                Element::Backlash => mode.backlash,
+            };
+            let i = element.twist_index();
+            let (g0, g1) = (x0[i], x1[i]);
+            let (d0, d1) = (self.twist_rate(element, x0) * h, self.twist_rate(element, x1) * h);
+            // Same region at both ends and a monotone twist: no exit (the common case).
+            if law.region(g1) == region && d0 * d1 >= 0.0 {
+                continue;
+            }
+            for dir in [1.0, -1.0] {
+                let Some(boundary) = law.exit_boundary(region, dir) else { continue };
+                // q > 0 means "beyond the boundary", i.e. outside `region`.
+                let q = |s: f64| dir * (hermite(g0, d0, g1, d1, s) - boundary);
+                let Some(s) = first_positive(q) else { continue };
+                if best.is_none_or(|b| s < b.s) {
+                    let next = SpringLaw::region_after(region, dir);
+                    best = Some(Exit { element, s, boundary, next });
+                }
+            }
+        }
+        best
+    }
+
+    /// Propagates `x` exactly (in `mode`) to the located exit within a segment of length `rem`,
+    /// refining the time by Newton's method on the exact twist; returns `(time, state)` with the
+    /// twist placed on the boundary.
+    fn propagate_to_exit(&self, mode: Mode, x: &State, te: f64, rem: f64, exit: Exit) -> (f64, State) {
+        let drag = self.model.params.drag_coefficient();
+        let i = exit.element.twist_index();
+        let tol = 1e-13 + 1e-10 * exit.boundary.abs();
+        let mut tau = exit.s * rem;
+        let mut xe = ModePropagator::new(&self.model, mode, tau).apply(drag, x, te);
+        for _ in 0..4 {
+            let err = xe[i] - exit.boundary;
+            if err.abs() <= tol {
+                break;
+            }
+            let rate = self.twist_rate(exit.element, &xe);
+            let next = (tau - err / rate).clamp(0.0, rem);
+            if !next.is_finite() || next == tau {
+                break;
+            }
+            tau = next;
+            xe = ModePropagator::new(&self.model, mode, tau).apply(drag, x, te);
+        }
+        // Place the twist on the boundary; the residual is at rounding level after convergence
+        // and bounded by the cubic estimate's error otherwise.
+        if (xe[i] - exit.boundary).abs() <= 1e-6 * exit.boundary.abs().max(1e-6) {
+            xe[i] = exit.boundary;
+        }
+        (tau, xe)
+    }
+}
+
+/// Cubic Hermite interpolant on s ∈ [0, 1] with values `g0, g1` and slopes `d0, d1` (per unit s).
+#[inline]
+fn hermite(g0: f64, d0: f64, g1: f64, d1: f64, s: f64) -> f64 {
+    let s2 = s * s;
+    let s3 = s2 * s;
+    (2.0 * s3 - 3.0 * s2 + 1.0) * g0 + (s3 - 2.0 * s2 + s) * d0 + (-2.0 * s3 + 3.0 * s2) * g1 + (s3 - s2) * d1
+}
+
+/// The first s in (0, 1] where `q(s) > 0`, taking s = 0 as inside; found by sampling then bisection.
+fn first_positive(q: impl Fn(f64) -> f64) -> Option<f64> {
+    let mut lo = 0.0;
+    for k in 1..=SCAN_POINTS {
+        let hi = k as f64 / SCAN_POINTS as f64;
+        if q(hi) > 0.0 {
+            let mut hi = hi;
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if q(mid) > 0.0 {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+                if hi - lo < 1e-15 {
+                    break;
+                }
+            }
+            return Some(hi);
+        }
+        lo = hi;
+    }
+    None
+}
+
+/// Per-mode propagators over one substep length: the precomputed table when the length is the
+/// integrator's own substep, otherwise computed on first use.
+struct Propagators<'a> {
+    fixed: Option<&'a [Option<ModePropagator>]>,
+    local: [Option<ModePropagator>; Mode::COUNT],
+    dt: f64,
+}
+
+impl Propagators<'_> {
+    #[inline]
+    fn get(&mut self, model: &Driveline, mode: Mode) -> &ModePropagator {
+        let i = mode.index();
+        if let Some(Some(p)) = self.fixed.map(|t| &t[i]) {
+            return p;
+        }
+        self.local[i].get_or_insert_with(|| ModePropagator::new(model, mode, self.dt))
+    }
+}
+
+impl Integrator for PiecewiseExact {
+    fn advance(&self, x: &mut State, dt: f64, te: f64) {
+        if dt.is_nan() || dt <= 0.0 {
+            return;
+        }
+        let n = substeps(dt, self.h);
+        let hs = dt / n as f64;
+        let own = (hs - self.h).abs() <= 1e-12 * self.h;
+        let mut props = Propagators { fixed: own.then_some(self.table.as_slice()), local: Default::default(), dt: hs };
+        for _ in 0..n {
+            if !x.iter().all(|v| v.is_finite()) {
+                return;
+            }
+            self.substep(x, hs, te, &mut props);
+        }
+    }
+
+    fn model(&self) -> &Driveline {
+        &self.model
+    }
+
+    fn max_substep(&self) -> f64 {
+        self.h
+    }
+
+    fn label(&self) -> String {
+        let events = if self.locate_events { "" } else { ", no event location" };
+        format!("exact h={} ms{events}", self.h * 1e3)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::integrator::Rk4;
+    use crate::model::ModelKind;
+    use crate::params::DrivelineParams;
+
+    #[test]
+    fn hermite_interpolates() {
+        assert_eq!(hermite(1.0, 5.0, 2.0, -3.0, 0.0), 1.0);
+        assert!((hermite(1.0, 5.0, 2.0, -3.0, 1.0) - 2.0).abs() < 1e-15);
+        // Reproduces a cubic exactly.
+        let f = |s: f64| 0.3 - 1.2 * s + 2.0 * s * s - 0.7 * s * s * s;
+        let df = |s: f64| -1.2 + 4.0 * s - 2.1 * s * s;
+        for s in [0.1, 0.5, 0.77] {
+            assert!((hermite(f(0.0), df(0.0), f(1.0), df(1.0), s) - f(s)).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn linear_twin_matches_fine_rk4() {
+        // No switches in the linear twin: the exact scheme is exact up to drag and rounding.
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Linear).unwrap();
+        let exact = PiecewiseExact::new(m, 1e-3);
+        let rk4 = Rk4::new(m, 1e-5);
+        let (mut a, mut b) = (State::zeros(), State::zeros());
+        for k in 0..200 {
+            let te = if k < 100 { 150.0 } else { -40.0 };
+            exact.advance(&mut a, 0.01, te);
+            rk4.advance(&mut b, 0.01, te);
+        }
+        let (oa, ob) = (m.outputs(&a), m.outputs(&b));
+        assert!((oa.accel - ob.accel).abs() < 1e-6, "{} vs {}", oa.accel, ob.accel);
+        assert!((a - b).norm() < 1e-6 * b.norm());
+    }
+
+    #[test]
+    fn odd_substep_lengths_use_local_propagators() {
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Nonlinear).unwrap();
+        let exact = PiecewiseExact::new(m, 1e-3);
+        let (mut a, mut b) = (State::zeros(), State::zeros());
+        // 7 ms in one call (7 own substeps) vs 3.5 ms twice (4 substeps of 0.875 ms each).
+        exact.advance(&mut a, 0.007, 80.0);
+        exact.advance(&mut b, 0.0035, 80.0);
+        exact.advance(&mut b, 0.0035, 80.0);
+        assert!((a - b).norm() <= 1e-9 * a.norm(), "{a:?} vs {b:?}");
+    }
+
+    #[test]
+    fn nan_state_does_not_panic() {
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Nonlinear).unwrap();
+        let exact = PiecewiseExact::new(m, 1e-3);
+        let mut x = State::from([f64::NAN, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]);
+        exact.advance(&mut x, 0.01, 10.0);
+        assert!(x.iter().any(|v| v.is_nan()));
+    }
+}

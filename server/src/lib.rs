@@ -1,0 +1,33 @@
+//! Four-inertia nonlinear automotive driveline (Abass & Shenton, ISMS 2010): plant, linear twin,
+//! integrators and the open-loop simulation runner.
+//!
+//! `DrivelineParams → Driveline (nonlinear | linear twin) → Integrator::advance (whole control
+//! periods) → State → Outputs (accel, jerk, speeds, twists)`; `sim::simulate` drives that loop
+//! from an `InputProfile` and samples a `Trajectory`.
+
+pub mod cases;
+pub mod error;
+pub mod input;
+pub mod integrator;
+pub mod linear;
+pub mod metrics;
+pub mod model;
+pub mod paper;
+pub mod params;
+pub mod reference;
+pub mod rigid;
+pub mod sim;
+pub mod spring;
+pub mod steady;
+
+/// The types most callers need.
+pub mod prelude {
+    pub use crate::error::{InputError, ParamError, SimError};
+    pub use crate::input::InputProfile;
+    pub use crate::integrator::{Integrator, PiecewiseExact, Rk4, Scheme};
+    pub use crate::model::{Driveline, Mode, ModelKind, Outputs, State};
+    pub use crate::params::DrivelineParams;
+    pub use crate::rigid::RigidDriveline;
+    pub use crate::sim::{SimConfig, Trajectory, simulate};
+    pub use crate::spring::{Region, SpringLaw};
+}

@@ -1,0 +1,281 @@
+//! The plant equations (paper eqs. 1–13): the four-inertia driveline in twist/speed coordinates.
+//!
+//! Absolute angles grow without bound (the rigid-body mode), so the state holds the three twists
+//! and the four speeds. The nonlinear model and its linearised twin share every equation; they
+//! differ only in the clutch and backlash [`SpringLaw`]s.
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::error::ParamError;
+use crate::params::DrivelineParams;
+use crate::spring::{Region, SpringLaw};
+
+/// Number of state variables.
+pub const NX: usize = 7;
+/// A state vector; index it with the constants of [`idx`].
+pub type State = SVector<f64, NX>;
+/// A system matrix of the affine form.
+pub type Matrix = SMatrix<f64, NX, NX>;
+
+/// Positions of the state variables in a [`State`].
+pub mod idx {
+    /// Clutch twist `Δθcl = θe − θte` [rad].
+    pub const CLUTCH_TWIST: usize = 0;
+    /// Backlash twist `Δθbl = θte/tr − θco` [rad].
+    pub const BACKLASH_TWIST: usize = 1;
+    /// Drive-shaft twist `θco − θw` [rad].
+    pub const SHAFT_TWIST: usize = 2;
+    /// Engine speed ωe [rad/s].
+    pub const ENGINE_SPEED: usize = 3;
+    /// Transmission (engine side) speed ωte [rad/s].
+    pub const TRANS_SPEED: usize = 4;
+    /// Coupling speed ωco [rad/s].
+    pub const COUPLING_SPEED: usize = 5;
+    /// Wheel speed ωw [rad/s].
+    pub const WHEEL_SPEED: usize = 6;
+}
+use idx::*;
+
+/// Which twin of the plant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub enum ModelKind {
+    /// Two-stage clutch spring and backlash (eqs. 1–11).
+    #[default]
+    Nonlinear,
+    /// Linear clutch `Kcl` and backlash `Kbl` springs (eqs. 12–13); everything else identical.
+    Linear,
+}
+
+/// The pair of spring regions that selects one affine piece of the dynamics.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Mode {
+    pub clutch: Region,
+    pub backlash: Region,
+}
+
+impl Mode {
+    /// Number of distinct modes.
+    pub const COUNT: usize = 9;
+
+    /// A dense index in `0..Mode::COUNT`.
+    #[inline]
+    pub fn index(self) -> usize {
+        3 * self.clutch as usize + self.backlash as usize
+    }
+}
+
+/// Signals derived from a state, all in SI units.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Outputs {
+    /// Vehicle acceleration `rw·dωw/dt` [m/s²].
+    pub accel: f64,
+    /// Vehicle jerk `rw·d²ωw/dt²` [m/s³], analytic.
+    pub jerk: f64,
+    /// Vehicle speed `rw·ωw` [m/s].
+    pub vehicle_speed: f64,
+    /// Drive-shaft torque `Tw` [N·m].
+    pub shaft_torque: f64,
+}
+
+/// The driveline plant: parameters plus the two spring laws that make it nonlinear or linear.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Driveline {
+    pub params: DrivelineParams,
+    pub kind: ModelKind,
+    pub clutch: SpringLaw,
+    pub backlash: SpringLaw,
+}
+
+impl Driveline {
+    /// Validates `params` and builds the chosen twin.
+    pub fn new(params: DrivelineParams, kind: ModelKind) -> Result<Self, ParamError> {
+        params.validate()?;
+        let p = &params;
+        let (clutch, backlash) = match kind {
+            ModelKind::Nonlinear => (
+                SpringLaw::TwoStage { m1: p.M1cl, m2: p.M2cl, alpha: p.alpha_cl },
+                SpringLaw::TwoStage { m1: p.M1bl, m2: p.M2bl, alpha: p.alpha_bl },
+            ),
+            ModelKind::Linear => (SpringLaw::Linear { k: p.Kcl }, SpringLaw::Linear { k: p.Kbl }),
+        };
+        Ok(Self { params, kind, clutch, backlash })
+    }
+
+    /// The same plant's other twin.
+    pub fn twin(&self, kind: ModelKind) -> Self {
+        // Parameters were validated when `self` was built.
+        Self::new(self.params, kind).unwrap_or(*self)
+    }
+
+    /// The spring regions the state lies in.
+    #[inline]
+    pub fn mode_of(&self, x: &State) -> Mode {
+        Mode { clutch: self.clutch.region(x[CLUTCH_TWIST]), backlash: self.backlash.region(x[BACKLASH_TWIST]) }
+    }
+
+    /// Every mode this twin can be in.
+    pub fn modes(&self) -> Vec<Mode> {
+        let mut out = Vec::new();
+        for &clutch in self.clutch.regions() {
+            for &backlash in self.backlash.regions() {
+                out.push(Mode { clutch, backlash });
+            }
+        }
+        out
+    }
+
+    /// `dx/dt` at state `x` under engine torque `te` [N·m], straight from eqs. (1)–(11).
+    #[inline]
+    pub fn derivative(&self, x: &State, te: f64) -> State {
+        let p = &self.params;
+        let t_cl = p.Ccl * (x[ENGINE_SPEED] - x[TRANS_SPEED]) + self.clutch.torque(x[CLUTCH_TWIST]);
+        let t_ts = self.backlash.torque(x[BACKLASH_TWIST]);
+        let t_w = p.Cs * (x[COUPLING_SPEED] - x[WHEEL_SPEED]) + p.Ks * x[SHAFT_TWIST];
+        let t_l = p.drag_torque(x[WHEEL_SPEED]);
+        State::from([
+            x[ENGINE_SPEED] - x[TRANS_SPEED],
+            x[TRANS_SPEED] / p.tr - x[COUPLING_SPEED],
+            x[COUPLING_SPEED] - x[WHEEL_SPEED],
+            (te - t_cl - p.be * x[ENGINE_SPEED]) / p.Je,
+            (t_cl - t_ts / p.tr - p.bt * x[TRANS_SPEED]) / p.Jt,
+            (t_ts - t_w - p.bco * x[COUPLING_SPEED]) / p.Jco,
+            (t_w - t_l - p.beq * x[WHEEL_SPEED]) / p.Jeq,
+        ])
+    }
+
+    /// The affine piece of the dynamics in `mode`, without drag:
+    /// `dx/dt = A x + c + b·te − d·Tl(ωw)` with `(A, c)` returned here and `b`, `d` from
+    /// [`Driveline::torque_input`] and [`Driveline::drag_input`].
+    pub fn affine(&self, mode: Mode) -> (Matrix, State) {
+        let p = &self.params;
+        let (kcl, ccl) = self.clutch.affine(mode.clutch);
+        let (kbl, cbl) = self.backlash.affine(mode.backlash);
+        let mut a = Matrix::zeros();
+        a[(CLUTCH_TWIST, ENGINE_SPEED)] = 1.0;
+        a[(CLUTCH_TWIST, TRANS_SPEED)] = -1.0;
+        a[(BACKLASH_TWIST, TRANS_SPEED)] = 1.0 / p.tr;
+        a[(BACKLASH_TWIST, COUPLING_SPEED)] = -1.0;
+        a[(SHAFT_TWIST, COUPLING_SPEED)] = 1.0;
+        a[(SHAFT_TWIST, WHEEL_SPEED)] = -1.0;
+
+        a[(ENGINE_SPEED, CLUTCH_TWIST)] = -kcl / p.Je;
+        a[(ENGINE_SPEED, ENGINE_SPEED)] = -(p.Ccl + p.be) / p.Je;
+        a[(ENGINE_SPEED, TRANS_SPEED)] = p.Ccl / p.Je;
+
+        a[(TRANS_SPEED, CLUTCH_TWIST)] = kcl / p.Jt;
+        a[(TRANS_SPEED, BACKLASH_TWIST)] = -kbl / (p.tr * p.Jt);
+        a[(TRANS_SPEED, ENGINE_SPEED)] = p.Ccl / p.Jt;
+        a[(TRANS_SPEED, TRANS_SPEED)] = -(p.Ccl + p.bt) / p.Jt;
+
+        a[(COUPLING_SPEED, BACKLASH_TWIST)] = kbl / p.Jco;
+        a[(COUPLING_SPEED, SHAFT_TWIST)] = -p.Ks / p.Jco;
+        a[(COUPLING_SPEED, COUPLING_SPEED)] = -(p.Cs + p.bco) / p.Jco;
+        a[(COUPLING_SPEED, WHEEL_SPEED)] = p.Cs / p.Jco;
+
+        a[(WHEEL_SPEED, SHAFT_TWIST)] = p.Ks / p.Jeq;
+        a[(WHEEL_SPEED, COUPLING_SPEED)] = p.Cs / p.Jeq;
+        a[(WHEEL_SPEED, WHEEL_SPEED)] = -(p.Cs + p.beq) / p.Jeq;
+
+        let mut c = State::zeros();
+        c[ENGINE_SPEED] = -ccl / p.Je;
+        c[TRANS_SPEED] = (ccl - cbl / p.tr) / p.Jt;
+        c[COUPLING_SPEED] = cbl / p.Jco;
+        (a, c)
+    }
+
+    /// `b`: how engine torque enters, `dx/dt += b·te`.
+    pub fn torque_input(&self) -> State {
+        let mut b = State::zeros();
+        b[ENGINE_SPEED] = 1.0 / self.params.Je;
+        b
+    }
+
+    /// `d`: how drag enters, `dx/dt −= d·Tl(ωw)`.
+    pub fn drag_input(&self) -> State {
+        let mut d = State::zeros();
+        d[WHEEL_SPEED] = 1.0 / self.params.Jeq;
+        d
+    }
+
+    /// Acceleration, jerk, speed and shaft torque at state `x` (they do not depend on `te`:
+    /// engine torque reaches the wheel only through the springs).
+    #[inline]
+    pub fn outputs(&self, x: &State) -> Outputs {
+        let p = &self.params;
+        let w = x[WHEEL_SPEED];
+        let t_ts = self.backlash.torque(x[BACKLASH_TWIST]);
+        let rel = x[COUPLING_SPEED] - w;
+        let t_w = p.Cs * rel + p.Ks * x[SHAFT_TWIST];
+        let dw = (t_w - p.drag_torque(w) - p.beq * w) / p.Jeq;
+        let dco = (t_ts - t_w - p.bco * x[COUPLING_SPEED]) / p.Jco;
+        let dt_w = p.Cs * (dco - dw) + p.Ks * rel;
+        let ddw = (dt_w - 2.0 * p.drag_coefficient() * w.abs() * dw - p.beq * dw) / p.Jeq;
+        Outputs { accel: p.rw * dw, jerk: p.rw * ddw, vehicle_speed: p.rw * w, shaft_torque: t_w }
+    }
+
+    /// Kinetic plus elastic energy [J] (the rigid-body kinetic energy included).
+    pub fn energy(&self, x: &State) -> f64 {
+        let p = &self.params;
+        0.5 * (p.Je * x[ENGINE_SPEED].powi(2)
+            + p.Jt * x[TRANS_SPEED].powi(2)
+            + p.Jco * x[COUPLING_SPEED].powi(2)
+            + p.Jeq * x[WHEEL_SPEED].powi(2))
+            + self.clutch.energy(x[CLUTCH_TWIST])
+            + self.backlash.energy(x[BACKLASH_TWIST])
+            + 0.5 * p.Ks * x[SHAFT_TWIST].powi(2)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn states() -> Vec<State> {
+        // One state in each of the nine modes, with non-trivial speeds.
+        let mut out = Vec::new();
+        for cl in [-0.01, 0.0004, 0.02] {
+            for bl in [-0.2, 0.01, 0.1] {
+                out.push(State::from([cl, bl, 0.003, 30.0, 29.5, 2.1, 2.0]));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn affine_form_equals_the_equations() {
+        for kind in [ModelKind::Nonlinear, ModelKind::Linear] {
+            let m = Driveline::new(DrivelineParams::default(), kind).unwrap();
+            let (b, d) = (m.torque_input(), m.drag_input());
+            for x in states() {
+                let (a, c) = m.affine(m.mode_of(&x));
+                let te = 123.0;
+                let affine = a * x + c + b * te - d * m.params.drag_torque(x[WHEEL_SPEED]);
+                let direct = m.derivative(&x, te);
+                assert!((affine - direct).norm() <= 1e-9 * direct.norm(), "{kind:?} {x:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn outputs_are_consistent_with_the_derivative() {
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Nonlinear).unwrap();
+        for x in states() {
+            let f = m.derivative(&x, 50.0);
+            let out = m.outputs(&x);
+            assert!((out.accel - m.params.rw * f[WHEEL_SPEED]).abs() < 1e-12);
+            // Jerk against a central difference along the trajectory direction.
+            let h = 1e-7;
+            let ahead = m.outputs(&(x + f * h)).accel;
+            let behind = m.outputs(&(x - f * h)).accel;
+            let fd = (ahead - behind) / (2.0 * h);
+            assert!((fd - out.jerk).abs() <= 1e-5 * out.jerk.abs().max(1.0), "{fd} vs {}", out.jerk);
+        }
+    }
+
+    #[test]
+    fn invalid_params_are_rejected() {
+        let p = DrivelineParams { Jco: -1.0, ..Default::default() };
+        let e = Driveline::new(p, ModelKind::Nonlinear).unwrap_err();
+        assert!(e.to_string().contains("Jco"));
+    }
+}

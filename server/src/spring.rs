@@ -1,0 +1,216 @@
+//! The driveline's elastic elements: the two-stage (clutch, backlash) spring laws of eqs. (3) and (7)
+//! and the linear laws of eqs. (12) and (13).
+//!
+//! Every law is piecewise affine, `torque = k·Δθ + c` inside a region, and continuous across the
+//! region boundaries `±alpha`. The integrator relies on that form: it needs each region's `(k, c)`
+//! and where the boundaries are, not just the torque.
+
+/// Which piece of a piecewise-affine spring law a twist lies in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Region {
+    /// `Δθ < -alpha` (second stage, negative side; backlash: coast-side contact).
+    Lower = 0,
+    /// `|Δθ| <= alpha` (first stage; backlash: inside the gap). The only region of a linear law.
+    Inner = 1,
+    /// `Δθ > alpha` (second stage, positive side; backlash: drive-side contact).
+    Upper = 2,
+}
+
+impl Region {
+    /// All regions, indexable by `region as usize`.
+    pub const ALL: [Region; 3] = [Region::Lower, Region::Inner, Region::Upper];
+}
+
+/// A piecewise-affine, odd-symmetric, continuous spring law.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SpringLaw {
+    /// Eq. (3)/(7) with the paper's misprint corrected: slope `m1` for `|Δθ| <= alpha`,
+    /// `m2 (Δθ ∓ alpha) ± m1 alpha` outside.
+    TwoStage { m1: f64, m2: f64, alpha: f64 },
+    /// Eq. (12)/(13): `k Δθ` everywhere.
+    Linear { k: f64 },
+}
+
+impl SpringLaw {
+    /// Spring torque [N·m] at twist `dtheta` [rad].
+    #[inline]
+    pub fn torque(&self, dtheta: f64) -> f64 {
+        let (k, c) = self.affine(self.region(dtheta));
+        k * dtheta + c
+    }
+
+    /// The region `dtheta` lies in (boundaries belong to the inner region).
+    #[inline]
+    pub fn region(&self, dtheta: f64) -> Region {
+        match *self {
+            SpringLaw::TwoStage { alpha, .. } => {
+                if dtheta > alpha {
+                    Region::Upper
+                } else if dtheta < -alpha {
+                    Region::Lower
+                } else {
+                    Region::Inner
+                }
+            }
+            SpringLaw::Linear { .. } => Region::Inner,
+        }
+    }
+
+    /// `(k, c)` of `torque = k·Δθ + c` in `region`.
+    #[inline]
+    pub fn affine(&self, region: Region) -> (f64, f64) {
+        match *self {
+            SpringLaw::TwoStage { m1, m2, alpha } => match region {
+                Region::Inner => (m1, 0.0),
+                Region::Upper => (m2, (m1 - m2) * alpha),
+                Region::Lower => (m2, (m2 - m1) * alpha),
+            },
+            SpringLaw::Linear { k } => (k, 0.0),
+        }
+    }
+
+    /// The regions this law can be in (one for a linear law).
+    pub fn regions(&self) -> &'static [Region] {
+        match self {
+            SpringLaw::TwoStage { .. } => &Region::ALL,
+            SpringLaw::Linear { .. } => &[Region::Inner],
+        }
+    }
+
+    /// The boundary a trajectory in `region` leaves through when moving in direction `sign(rate)`,
+    /// or `None` if it cannot leave that way.
+    #[inline]
+    pub fn exit_boundary(&self, region: Region, rate: f64) -> Option<f64> {
+        match *self {
+            SpringLaw::TwoStage { alpha, .. } => match region {
+                Region::Inner if rate > 0.0 => Some(alpha),
+                Region::Inner if rate < 0.0 => Some(-alpha),
+                Region::Upper if rate < 0.0 => Some(alpha),
+                Region::Lower if rate > 0.0 => Some(-alpha),
+                _ => None,
+            },
+            SpringLaw::Linear { .. } => None,
+        }
+    }
+
+    /// The region entered when a trajectory leaves `from` moving in direction `sign(rate)`.
+    #[inline]
+    pub fn region_after(from: Region, rate: f64) -> Region {
+        match from {
+            Region::Inner if rate > 0.0 => Region::Upper,
+            Region::Inner => Region::Lower,
+            Region::Upper | Region::Lower => Region::Inner,
+        }
+    }
+
+    /// The twist [rad] at which this law gives `torque` [N·m] (the laws are strictly increasing).
+    pub fn twist_for(&self, torque: f64) -> f64 {
+        match *self {
+            SpringLaw::TwoStage { m1, m2, alpha } => {
+                let knee = m1 * alpha;
+                if torque > knee {
+                    alpha + (torque - knee) / m2
+                } else if torque < -knee {
+                    -alpha + (torque + knee) / m2
+                } else {
+                    torque / m1
+                }
+            }
+            SpringLaw::Linear { k } => torque / k,
+        }
+    }
+
+    /// Stored elastic energy [J] at twist `dtheta`: the integral of the torque from 0.
+    pub fn energy(&self, dtheta: f64) -> f64 {
+        match *self {
+            SpringLaw::TwoStage { m1, m2, alpha } => {
+                let a = dtheta.abs();
+                if a <= alpha {
+                    0.5 * m1 * a * a
+                } else {
+                    0.5 * m1 * alpha * alpha + m1 * alpha * (a - alpha) + 0.5 * m2 * (a - alpha).powi(2)
+                }
+            }
+            SpringLaw::Linear { k } => 0.5 * k * dtheta * dtheta,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CLUTCH: SpringLaw = SpringLaw::TwoStage { m1: 10.0, m2: 527.12, alpha: 0.001 };
+    const LASH: SpringLaw = SpringLaw::TwoStage { m1: 0.0001, m2: 10000.0, alpha: 0.0873 };
+
+    #[test]
+    fn continuous_at_the_knees() {
+        for law in [CLUTCH, LASH] {
+            let SpringLaw::TwoStage { m1, alpha, .. } = law else { unreachable!() };
+            for a in [alpha, -alpha] {
+                let eps = 1e-12;
+                let left = law.torque(a - eps);
+                let right = law.torque(a + eps);
+                assert!((left - right).abs() < 1e-6, "jump at {a}: {left} vs {right}");
+                assert!((law.torque(a) - m1 * a).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn odd_symmetric() {
+        for law in [CLUTCH, LASH] {
+            for x in [0.0, 1e-4, 0.0009, 0.001, 0.002, 0.05, 0.0873, 0.1, 0.5] {
+                assert_eq!(law.torque(-x), -law.torque(x), "x = {x}");
+            }
+        }
+    }
+
+    #[test]
+    fn slopes_on_each_side() {
+        for law in [CLUTCH, LASH] {
+            let SpringLaw::TwoStage { m1, m2, alpha } = law else { unreachable!() };
+            let d = alpha * 1e-3;
+            let slope = |x: f64| (law.torque(x + d) - law.torque(x - d)) / (2.0 * d);
+            for (x, want) in [(0.0, m1), (0.5 * alpha, m1), (-0.5 * alpha, m1), (2.0 * alpha, m2), (-2.0 * alpha, m2)] {
+                let got = slope(x);
+                assert!((got - want).abs() <= 1e-6 * want.max(1.0), "slope at {x}: {got} vs {want}");
+            }
+            // Corrected negative branch: M2 (Δθ + α) − M1 α, not the misprinted (Δθ − α).
+            let x = -3.0 * alpha;
+            assert!((law.torque(x) - (m2 * (x + alpha) - m1 * alpha)).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn inverse_and_energy() {
+        for law in [CLUTCH, LASH, SpringLaw::Linear { k: 527.12 }] {
+            for t in [-400.0, -1.0, -1e-6, 0.0, 5e-6, 0.003, 2.0, 900.0] {
+                let x = law.twist_for(t);
+                assert!((law.torque(x) - t).abs() <= 1e-9 * t.abs().max(1.0), "{law:?} {t}");
+            }
+            // Energy is the integral of torque: check by finite difference.
+            for x in [-0.3, -0.0005, 0.0002, 0.01, 0.2] {
+                let d = 1e-7;
+                let de = (law.energy(x + d) - law.energy(x - d)) / (2.0 * d);
+                assert!((de - law.torque(x)).abs() <= 1e-4 * law.torque(x).abs().max(1e-3));
+            }
+        }
+    }
+
+    #[test]
+    fn boundaries_and_transitions() {
+        assert_eq!(LASH.region(0.0), Region::Inner);
+        assert_eq!(LASH.region(0.1), Region::Upper);
+        assert_eq!(LASH.region(-0.1), Region::Lower);
+        assert_eq!(LASH.exit_boundary(Region::Inner, 1.0), Some(0.0873));
+        assert_eq!(LASH.exit_boundary(Region::Upper, 1.0), None);
+        assert_eq!(SpringLaw::region_after(Region::Inner, 1.0), Region::Upper);
+        assert_eq!(SpringLaw::region_after(Region::Upper, -1.0), Region::Inner);
+        assert_eq!(SpringLaw::region_after(Region::Inner, -1.0), Region::Lower);
+        assert_eq!(SpringLaw::region_after(Region::Lower, 1.0), Region::Inner);
+        let lin = SpringLaw::Linear { k: 3.0 };
+        assert_eq!(lin.region(5.0), Region::Inner);
+        assert_eq!(lin.exit_boundary(Region::Inner, 1.0), None);
+    }
+}
