@@ -1,0 +1,3 @@
+"""Controllers, benchmark harness and plots for the driveline anti-jerk environments."""
+
+__all__ = ["paper_figures"]
