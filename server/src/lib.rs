@@ -3,8 +3,10 @@
 //!
 //! `DrivelineParams → Driveline (nonlinear | linear twin) → Integrator::advance (whole control
 //! periods) → State → Outputs (accel, jerk, speeds, twists)`; `sim::simulate` drives that loop
-//! from an `InputProfile` and samples a `Trajectory`.
+//! from an `InputProfile` and samples a `Trajectory`; `batch::BatchEnv` drives it for N task
+//! instances at once: `actions [N] → BatchEnv::step → obs/reward/terminated/truncated/info [N]`.
 
+pub mod batch;
 pub mod cases;
 pub mod error;
 pub mod input;
@@ -16,12 +18,15 @@ pub mod paper;
 pub mod params;
 pub mod reference;
 pub mod rigid;
+pub mod rng;
 pub mod sim;
 pub mod spring;
 pub mod steady;
+pub mod tasks;
 
 /// The types most callers need.
 pub mod prelude {
+    pub use crate::batch::{BatchEnv, EnvError, StepOut};
     pub use crate::error::{InputError, ParamError, SimError};
     pub use crate::input::InputProfile;
     pub use crate::integrator::{Integrator, PiecewiseExact, Rk4, Scheme};
@@ -30,4 +35,5 @@ pub mod prelude {
     pub use crate::rigid::RigidDriveline;
     pub use crate::sim::{SimConfig, Trajectory, simulate};
     pub use crate::spring::{Region, SpringLaw};
+    pub use crate::tasks::{AutoresetMode, TaskConfig, TaskId};
 }

@@ -1,0 +1,606 @@
+//! The vectorised environment engine: N driveline instances stepped in one call.
+//!
+//! ```text
+//! actions [N] ──▶ BatchEnv::step ──▶ chunks of whole lane blocks ──▶ thread pool workers
+//!                                     (per instance: delay → lag → integrator substeps → reference,
+//!                                      jerk/tracking accumulation → observation, reward)
+//!             ◀── obs [N×D] f32, reward [N] f64, terminated/truncated [N], info [N×K] f64
+//! ```
+//!
+//! Plant state is stored structure-of-arrays in blocks of [`LANES`] instances (for each block, each
+//! state variable's lanes are contiguous). Every instance owns its RNG (seeded from the batch seed
+//! plus its index, as Gymnasium seeds sub-environments), its scenario and clocks, so results are
+//! bit-identical for any thread count and any split. Stepping allocates nothing per instance.
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use serde_json::Value;
+use thiserror::Error;
+
+use crate::integrator::{Integrator, PiecewiseExact};
+use crate::model::{Driveline, ModelKind, NX, State, idx};
+use crate::rigid::RigidDriveline;
+use crate::rng::Rng;
+use crate::steady::steady_state;
+use crate::tasks::{
+    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, Scenario, SpeedProfile, TORQUE_LIMITS, TaskConfig,
+    TipInScenario, channels,
+};
+
+/// Instances per structure-of-arrays block.
+pub const LANES: usize = 16;
+/// Number of per-step info values per instance (see [`INFO_FIELDS`]).
+pub const INFO_LEN: usize = INFO_FIELDS.len();
+/// Largest batch accepted.
+pub const MAX_ENVS: usize = 1 << 24;
+/// Batches smaller than this run on the calling thread (no thread wake-ups for tiny batches).
+const MIN_PARALLEL: usize = 256;
+
+/// A batch request that cannot be served; the batch is unchanged.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum EnvError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{what}: expected {expected} values, got {got}")]
+    Shape { what: &'static str, expected: usize, got: usize },
+    #[error("action of env {index} is {value}: actions must be finite")]
+    NonFiniteAction { index: usize, value: f32 },
+    #[error("num_envs must be in 1..={MAX_ENVS}, got {0}")]
+    NumEnvs(usize),
+    #[error("call reset() before step()")]
+    NotReset,
+    #[error("env {0} has ended its episode and autoreset is disabled: reset it (reset with a mask) before stepping")]
+    NeedsReset(usize),
+}
+
+/// Caller-provided output buffers of one step (row-major, `N` rows).
+pub struct StepOut<'a> {
+    /// Observations `N × obs_dim`.
+    pub obs: &'a mut [f32],
+    pub reward: &'a mut [f64],
+    pub terminated: &'a mut [bool],
+    pub truncated: &'a mut [bool],
+    /// Info values `N × INFO_LEN`, columns as in [`INFO_FIELDS`].
+    pub info: &'a mut [f64],
+    /// Same-step autoreset only: final observations of the instances that ended (`N × obs_dim`,
+    /// rows of other instances untouched) and which rows were written.
+    pub final_obs: Option<(&'a mut [f32], &'a mut [bool])>,
+}
+
+/// Per-instance episode data besides the plant state.
+#[derive(Clone, Debug)]
+struct Instance {
+    rng: Rng,
+    /// Own integrator when the parameters are randomised, else the batch's shared one.
+    model: Option<Arc<PiecewiseExact>>,
+    rigid: RigidDriveline,
+    scenario: Scenario,
+    /// Episode time [s] and control periods elapsed.
+    t: f64,
+    steps: u32,
+    /// The episode has ended and the instance awaits a reset.
+    ended: bool,
+    /// Rigid reference's wheel speed [rad/s].
+    w_rigid: f64,
+    prev_cmd: f64,
+    /// Engine torque after the actuator lag [N·m].
+    te: f64,
+    /// Delay line of torque commands (length `delay_steps`) and its head.
+    delay: Vec<f64>,
+    head: usize,
+}
+
+/// Read-only context shared by every worker.
+struct Ctx<'a> {
+    cfg: &'a TaskConfig,
+    shared: &'a PiecewiseExact,
+    nominal_rigid: RigidDriveline,
+    channels: &'a [Channel],
+    n_sub: usize,
+    h: f64,
+}
+
+/// A batch of driveline environments of one task.
+pub struct BatchEnv {
+    cfg: TaskConfig,
+    n: usize,
+    channels: Vec<Channel>,
+    shared: Arc<PiecewiseExact>,
+    nominal_rigid: RigidDriveline,
+    /// Plant state, `[block][variable][lane]`.
+    state: Vec<f64>,
+    inst: Vec<Instance>,
+    /// Last observation of every instance (returned for rows a masked reset leaves alone).
+    last_obs: Vec<f32>,
+    pool: Option<rayon::ThreadPool>,
+    threads: usize,
+    started: bool,
+}
+
+impl BatchEnv {
+    /// A batch of `num_envs` instances of `task` with the JSON `options` (see [`TaskConfig`]).
+    /// Instance `i` is seeded with `seed + i` at the first reset unless `reset` is given seeds;
+    /// with no seed, one is drawn from the OS. `threads`: worker threads (default: all cores).
+    pub fn new(
+        task: &str,
+        num_envs: usize,
+        seed: Option<u64>,
+        options: &Value,
+        threads: Option<usize>,
+    ) -> Result<Self, EnvError> {
+        let cfg = TaskConfig::from_json(task, options)?;
+        Self::from_config(cfg, num_envs, seed, threads)
+    }
+
+    /// A batch from a resolved configuration.
+    pub fn from_config(cfg: TaskConfig, n: usize, seed: Option<u64>, threads: Option<usize>) -> Result<Self, EnvError> {
+        if n == 0 || n > MAX_ENVS {
+            return Err(EnvError::NumEnvs(n));
+        }
+        cfg.validate()?;
+        let model = Driveline::new(cfg.params, ModelKind::Nonlinear).map_err(ConfigError::from)?;
+        let n_sub = crate::integrator::substeps(cfg.control_period, cfg.substep);
+        let h = cfg.control_period / n_sub as f64;
+        let shared = Arc::new(PiecewiseExact::new(model, h));
+        let nominal_rigid = RigidDriveline::of(&model);
+        let channels = channels(cfg.task.family, cfg.observe);
+        let base = seed.unwrap_or_else(entropy_seed);
+        let blank = Instance {
+            rng: Rng::new(0),
+            model: None,
+            rigid: nominal_rigid,
+            scenario: Scenario::TipIn(TipInScenario { t0: 0.0, t1: 0.0, onset: 0.0, zeta: 1.0, omega_n: 1.0 }),
+            t: 0.0,
+            steps: 0,
+            ended: true,
+            w_rigid: 0.0,
+            prev_cmd: 0.0,
+            te: 0.0,
+            delay: vec![0.0; cfg.delay_steps],
+            head: 0,
+        };
+        let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
+        let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get())).max(1);
+        let pool = if threads > 1 { rayon::ThreadPoolBuilder::new().num_threads(threads).build().ok() } else { None };
+        let blocks = n.div_ceil(LANES);
+        let dim = channels.len();
+        Ok(Self {
+            cfg,
+            n,
+            channels,
+            shared,
+            nominal_rigid,
+            state: vec![0.0; blocks * NX * LANES],
+            inst,
+            last_obs: vec![0.0; n * dim],
+            pool,
+            threads,
+            started: false,
+        })
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.n
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.channels.len()
+    }
+
+    /// Observation channels (names, units, bounds).
+    pub fn channels(&self) -> &[Channel] {
+        &self.channels
+    }
+
+    pub fn config(&self) -> &TaskConfig {
+        &self.cfg
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Resets the instances selected by `mask` (all if `None`); with `seeds` (one per instance)
+    /// each reset instance restarts its RNG from its seed, otherwise its stream continues. Writes
+    /// every instance's current observation into `obs` (`N × obs_dim`).
+    pub fn reset(&mut self, seeds: Option<&[u64]>, mask: Option<&[bool]>, obs: &mut [f32]) -> Result<(), EnvError> {
+        let (n, d) = (self.n, self.obs_dim());
+        check_len("seeds", seeds.map(<[u64]>::len), n)?;
+        check_len("reset_mask", mask.map(<[bool]>::len), n)?;
+        check_len("observations", Some(obs.len()), n * d)?;
+        if !self.started && mask.is_some_and(|m| m.iter().any(|b| !b)) {
+            // The first reset must start every instance.
+            return Err(EnvError::NotReset);
+        }
+        let ctx = Ctx {
+            cfg: &self.cfg,
+            shared: &self.shared,
+            nominal_rigid: self.nominal_rigid,
+            channels: &self.channels,
+            n_sub: 0,
+            h: 0.0,
+        };
+        for i in 0..n {
+            if mask.is_none_or(|m| m[i]) {
+                let mut x = State::zeros();
+                let row = &mut self.last_obs[i * d..(i + 1) * d];
+                reset_instance(&ctx, &mut self.inst[i], &mut x, seeds.map(|s| s[i]), row);
+                store_state(&mut self.state, i, &x);
+            }
+        }
+        obs.copy_from_slice(&self.last_obs);
+        self.started = true;
+        Ok(())
+    }
+
+    /// Steps every instance with its action (`N` values in [−1, 1]; values outside are clipped,
+    /// non-finite values are an error and nothing is stepped).
+    pub fn step(&mut self, actions: &[f32], out: StepOut<'_>) -> Result<(), EnvError> {
+        let (n, d) = (self.n, self.obs_dim());
+        if !self.started {
+            return Err(EnvError::NotReset);
+        }
+        check_len("actions", Some(actions.len()), n)?;
+        check_len("observations", Some(out.obs.len()), n * d)?;
+        check_len("rewards", Some(out.reward.len()), n)?;
+        check_len("terminated", Some(out.terminated.len()), n)?;
+        check_len("truncated", Some(out.truncated.len()), n)?;
+        check_len("info", Some(out.info.len()), n * INFO_LEN)?;
+        if let Some((fo, fm)) = &out.final_obs {
+            check_len("final_obs", Some(fo.len()), n * d)?;
+            check_len("final_mask", Some(fm.len()), n)?;
+        }
+        if let Some((index, &value)) = actions.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction { index, value });
+        }
+        if self.cfg.autoreset_mode == AutoresetMode::Disabled {
+            if let Some(i) = self.inst.iter().position(|s| s.ended) {
+                return Err(EnvError::NeedsReset(i));
+            }
+        }
+        let n_sub = crate::integrator::substeps(self.cfg.control_period, self.cfg.substep);
+        let ctx = Ctx {
+            cfg: &self.cfg,
+            shared: &self.shared,
+            nominal_rigid: self.nominal_rigid,
+            channels: &self.channels,
+            n_sub,
+            h: self.cfg.control_period / n_sub as f64,
+        };
+        // Chunks of whole blocks: about one per thread, none for small batches.
+        let blocks = n.div_ceil(LANES);
+        let parallel = self.pool.is_some() && n >= MIN_PARALLEL;
+        let chunk_blocks = if parallel { blocks.div_ceil(self.threads * 2).max(1) } else { blocks };
+        let ci = chunk_blocks * LANES;
+        let (final_obs, final_mask) = match out.final_obs {
+            Some((o, m)) => (Some(o), Some(m)),
+            None => (None, None),
+        };
+        let mut final_obs_chunks = final_obs.map(|o| o.chunks_mut(ci * d));
+        let mut final_mask_chunks = final_mask.map(|m| m.chunks_mut(ci));
+        let mut jobs: Vec<Job<'_>> = Vec::with_capacity(blocks.div_ceil(chunk_blocks));
+        for (((((((state, inst), act), obs), last), rew), (term, trunc)), info) in self
+            .state
+            .chunks_mut(chunk_blocks * NX * LANES)
+            .zip(self.inst.chunks_mut(ci))
+            .zip(actions.chunks(ci))
+            .zip(out.obs.chunks_mut(ci * d))
+            .zip(self.last_obs.chunks_mut(ci * d))
+            .zip(out.reward.chunks_mut(ci))
+            .zip(out.terminated.chunks_mut(ci).zip(out.truncated.chunks_mut(ci)))
+            .zip(out.info.chunks_mut(ci * INFO_LEN))
+        {
+            let final_obs = final_obs_chunks.as_mut().and_then(Iterator::next);
+            let final_mask = final_mask_chunks.as_mut().and_then(Iterator::next);
+            jobs.push(Job { state, inst, act, obs, last, rew, term, trunc, info, final_obs, final_mask });
+        }
+        match (&self.pool, parallel) {
+            (Some(pool), true) => pool.install(|| jobs.par_iter_mut().for_each(|job| job.run(&ctx))),
+            _ => jobs.iter_mut().for_each(|job| job.run(&ctx)),
+        }
+        Ok(())
+    }
+
+    /// The true plant state of instance `i` (twist/speed coordinates).
+    pub fn state_of(&self, i: usize) -> Option<State> {
+        (i < self.n).then(|| load_state(&self.state, i))
+    }
+}
+
+fn check_len(what: &'static str, got: Option<usize>, expected: usize) -> Result<(), EnvError> {
+    match got {
+        Some(got) if got != expected => Err(EnvError::Shape { what, expected, got }),
+        _ => Ok(()),
+    }
+}
+
+fn entropy_seed() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u64(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64));
+    h.finish()
+}
+
+#[inline]
+fn slot(i: usize, var: usize) -> usize {
+    (i / LANES) * NX * LANES + var * LANES + i % LANES
+}
+
+#[inline]
+fn load_state(state: &[f64], i: usize) -> State {
+    State::from_fn(|var, _| state[slot(i, var)])
+}
+
+#[inline]
+fn store_state(state: &mut [f64], i: usize, x: &State) {
+    for var in 0..NX {
+        state[slot(i, var)] = x[var];
+    }
+}
+
+/// One worker's share of a step: whole blocks of instances and the matching output rows.
+struct Job<'a> {
+    state: &'a mut [f64],
+    inst: &'a mut [Instance],
+    act: &'a [f32],
+    obs: &'a mut [f32],
+    last: &'a mut [f32],
+    rew: &'a mut [f64],
+    term: &'a mut [bool],
+    trunc: &'a mut [bool],
+    info: &'a mut [f64],
+    final_obs: Option<&'a mut [f32]>,
+    final_mask: Option<&'a mut [bool]>,
+}
+
+impl Job<'_> {
+    fn run(&mut self, ctx: &Ctx<'_>) {
+        let d = ctx.channels.len();
+        for (i, inst) in self.inst.iter_mut().enumerate() {
+            let mut x = load_state(self.state, i);
+            let obs = &mut self.obs[i * d..(i + 1) * d];
+            let last = &mut self.last[i * d..(i + 1) * d];
+            let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
+            if inst.ended {
+                // Next-step autoreset: this step resets the instance and ignores its action.
+                reset_instance(ctx, inst, &mut x, None, last);
+                obs.copy_from_slice(last);
+                info.fill(0.0);
+                self.rew[i] = 0.0;
+                self.term[i] = false;
+                self.trunc[i] = false;
+                if let Some(m) = self.final_mask.as_deref_mut() {
+                    m[i] = false;
+                }
+            } else {
+                let (reward, terminated, truncated) = step_instance(ctx, inst, &mut x, self.act[i], last, info);
+                self.rew[i] = reward;
+                self.term[i] = terminated;
+                self.trunc[i] = truncated;
+                let ended = terminated || truncated;
+                let same_step = ctx.cfg.autoreset_mode == AutoresetMode::SameStep;
+                if let Some(m) = self.final_mask.as_deref_mut() {
+                    m[i] = ended && same_step;
+                }
+                if ended && same_step {
+                    if let Some(fo) = self.final_obs.as_deref_mut() {
+                        fo[i * d..(i + 1) * d].copy_from_slice(last);
+                    }
+                    reset_instance(ctx, inst, &mut x, None, last);
+                } else {
+                    inst.ended = ended;
+                }
+                obs.copy_from_slice(last);
+            }
+            store_state(self.state, i, &x);
+        }
+    }
+}
+
+/// Starts a new episode: parameters (randomised if configured), scenario, equilibrium state,
+/// actuator memory and the first observation (into `obs`).
+fn reset_instance(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, seed: Option<u64>, obs: &mut [f32]) {
+    let cfg = ctx.cfg;
+    if let Some(s) = seed {
+        inst.rng = Rng::new(s);
+    }
+    if cfg.randomize.is_empty() {
+        inst.model = None;
+        inst.rigid = ctx.nominal_rigid;
+    } else {
+        let mut p = cfg.params;
+        for &(name, lo, hi) in &cfg.randomize {
+            let f = inst.rng.range(lo, hi);
+            // Ranges were validated against every parameter rule at configuration time.
+            let _ = p.set(name, p.get(name).unwrap_or(0.0) * f);
+        }
+        let model = Driveline::new(p, ModelKind::Nonlinear).unwrap_or(*ctx.shared.model());
+        inst.rigid = RigidDriveline::of(&model);
+        inst.model = Some(Arc::new(PiecewiseExact::new(model, ctx.shared.max_substep())));
+    }
+    let model = *inst.model.as_deref().unwrap_or(ctx.shared).model();
+    let t0 = match cfg.task.family {
+        Family::TipIn => {
+            let s = TipInScenario::sample(&mut inst.rng);
+            inst.scenario = Scenario::TipIn(s);
+            s.t0
+        }
+        Family::SpeedTracking => {
+            inst.scenario = Scenario::Speed(SpeedProfile::sample(&mut inst.rng, cfg.episode_seconds + 1.0));
+            0.0
+        }
+    };
+    *x = steady_state(&model, t0).unwrap_or_else(|_| State::zeros());
+    inst.w_rigid = x[idx::WHEEL_SPEED];
+    inst.t = 0.0;
+    inst.steps = 0;
+    inst.ended = false;
+    inst.prev_cmd = t0;
+    inst.te = t0;
+    inst.delay.fill(t0);
+    inst.head = 0;
+    let out = model.outputs(x);
+    observe(ctx, inst, x, out.accel, out.jerk, obs);
+}
+
+/// Maps an action in [−1, 1] (clipped) onto the engine torque limits.
+#[inline]
+pub fn action_to_torque(a: f32) -> f64 {
+    let (lo, hi) = TORQUE_LIMITS;
+    lo + (f64::from(a).clamp(-1.0, 1.0) + 1.0) * 0.5 * (hi - lo)
+}
+
+/// Maps an engine torque onto the action that commands it (inverse of [`action_to_torque`]).
+#[inline]
+pub fn torque_to_action(te: f64) -> f32 {
+    let (lo, hi) = TORQUE_LIMITS;
+    ((te - lo) / (hi - lo) * 2.0 - 1.0).clamp(-1.0, 1.0) as f32
+}
+
+#[inline]
+fn clip_torque(te: f64) -> f64 {
+    te.clamp(TORQUE_LIMITS.0, TORQUE_LIMITS.1)
+}
+
+/// The tracking reference at time `t`: rigid acceleration (TipIn) or reference speed.
+#[inline]
+fn reference(inst: &Instance, t: f64) -> f64 {
+    match &inst.scenario {
+        Scenario::TipIn(s) => inst.rigid.accel(inst.w_rigid, clip_torque(s.demand(t))),
+        Scenario::Speed(p) => p.value(t),
+    }
+}
+
+/// One control period of one instance; returns (reward, terminated, truncated) and writes the
+/// new observation into `obs` (left as it was if the state diverged).
+fn step_instance(
+    ctx: &Ctx<'_>,
+    inst: &mut Instance,
+    x: &mut State,
+    action: f32,
+    obs: &mut [f32],
+    info: &mut [f64],
+) -> (f64, bool, bool) {
+    let cfg = ctx.cfg;
+    let integ: &PiecewiseExact = inst.model.as_deref().unwrap_or(ctx.shared);
+    let model = integ.model();
+    let cmd = action_to_torque(action);
+    let applied = if inst.delay.is_empty() {
+        cmd
+    } else {
+        let out = inst.delay[inst.head];
+        inst.delay[inst.head] = cmd;
+        inst.head = (inst.head + 1) % inst.delay.len();
+        out
+    };
+    let (h, n_sub) = (ctx.h, ctx.n_sub);
+    let lag = cfg.lag_tau;
+    let te0 = inst.te;
+    let track_signal = |o: &crate::model::Outputs| match cfg.task.family {
+        Family::TipIn => o.accel,
+        Family::SpeedTracking => o.vehicle_speed,
+    };
+    let start = model.outputs(x);
+    let mut e_prev = track_signal(&start) - reference(inst, inst.t);
+    let mut j_prev = start.jerk;
+    let (mut e_sq, mut j_sq, mut j_peak) = (0.0, 0.0, j_prev.abs());
+    let mut end = start;
+    for k in 0..n_sub {
+        let tk = inst.t + k as f64 * h;
+        let te = if lag > 0.0 { applied + (te0 - applied) * (-((k as f64 + 0.5) * h) / lag).exp() } else { applied };
+        integ.advance(x, h, te);
+        if let Scenario::TipIn(s) = &inst.scenario {
+            inst.rigid.advance(&mut inst.w_rigid, h, clip_torque(s.demand(tk + 0.5 * h)));
+        }
+        end = model.outputs(x);
+        let e = track_signal(&end) - reference(inst, tk + h);
+        e_sq += 0.5 * (e_prev * e_prev + e * e) * h;
+        j_sq += 0.5 * (j_prev * j_prev + end.jerk * end.jerk) * h;
+        j_peak = j_peak.max(end.jerk.abs());
+        e_prev = e;
+        j_prev = end.jerk;
+    }
+    let period = h * n_sub as f64;
+    inst.te = if lag > 0.0 { applied + (te0 - applied) * (-period / lag).exp() } else { applied };
+    inst.t += period;
+    inst.steps += 1;
+    let truncated = inst.steps as usize >= cfg.episode_steps();
+    let torque_rate_sq = (cmd - inst.prev_cmd).powi(2);
+    inst.prev_cmd = cmd;
+    let diverged = !x.iter().all(|v| v.is_finite()) || !e_sq.is_finite() || !j_sq.is_finite();
+    if diverged {
+        // Never hand non-finite values on: keep the last observation, flag it, end the episode.
+        info.fill(0.0);
+        info[INFO_LEN - 1] = 1.0;
+        *x = State::zeros();
+        return (0.0, true, truncated);
+    }
+    let (track_error_sq, jerk_rms_sq) = (e_sq / period, j_sq / period);
+    let w = cfg.reward_weights;
+    let terms = [-w.track * track_error_sq, -w.jerk * jerk_rms_sq, -w.torque_rate * torque_rate_sq];
+    info.copy_from_slice(&[
+        track_error_sq,
+        jerk_rms_sq,
+        torque_rate_sq,
+        j_peak,
+        terms[0],
+        terms[1],
+        terms[2],
+        end.accel,
+        end.vehicle_speed,
+        reference(inst, inst.t),
+        inst.te,
+        0.0,
+    ]);
+    observe(ctx, inst, x, end.accel, end.jerk, obs);
+    (terms.iter().sum(), false, truncated)
+}
+
+/// Writes the observation of the current instant (measured channels with noise), clipped into
+/// the channel bounds.
+fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64, obs: &mut [f32]) {
+    let cfg = ctx.cfg;
+    let t = inst.t;
+    let rw = inst.rigid.rw;
+    let noisy = |k: usize, v: f64, rng: &mut Rng| {
+        let s = cfg.noise.get(k).copied().unwrap_or(0.0);
+        if s > 0.0 { v + s * rng.normal() } else { v }
+    };
+    let mut vals = [0.0f64; 17];
+    let base = match &inst.scenario {
+        Scenario::TipIn(s) => {
+            vals[0] = noisy(0, x[idx::ENGINE_SPEED], &mut inst.rng);
+            vals[1] = noisy(1, x[idx::WHEEL_SPEED], &mut inst.rng);
+            vals[2] = noisy(2, accel, &mut inst.rng);
+            vals[3] = noisy(3, jerk, &mut inst.rng);
+            vals[4] = clip_torque(s.demand(t));
+            vals[5] = reference(inst, t);
+            vals[6] = inst.prev_cmd;
+            7
+        }
+        Scenario::Speed(p) => {
+            vals[0] = noisy(0, x[idx::ENGINE_SPEED], &mut inst.rng);
+            vals[1] = noisy(1, x[idx::WHEEL_SPEED], &mut inst.rng);
+            vals[2] = noisy(2, rw * x[idx::WHEEL_SPEED], &mut inst.rng);
+            vals[3] = noisy(3, accel, &mut inst.rng);
+            vals[4] = noisy(4, jerk, &mut inst.rng);
+            vals[5] = p.value(t);
+            vals[6] = p.value(t + 0.5);
+            vals[7] = p.value(t + 1.0);
+            vals[8] = clip_torque(p.driver_torque(&ctx.nominal_rigid, t, vals[2]));
+            vals[9] = inst.prev_cmd;
+            10
+        }
+    };
+    let n = ctx.channels.len();
+    for k in base..n {
+        vals[k] = x[k - base];
+    }
+    for (k, (o, c)) in obs.iter_mut().zip(ctx.channels).enumerate() {
+        *o = vals[k].clamp(c.low, c.high) as f32;
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,269 @@
+use super::*;
+use serde_json::json;
+
+/// Output buffers for `n` instances of dimension `d`.
+struct Bufs {
+    obs: Vec<f32>,
+    reward: Vec<f64>,
+    term: Vec<bool>,
+    trunc: Vec<bool>,
+    info: Vec<f64>,
+    final_obs: Vec<f32>,
+    final_mask: Vec<bool>,
+}
+
+impl Bufs {
+    fn new(env: &BatchEnv) -> Self {
+        let (n, d) = (env.num_envs(), env.obs_dim());
+        Self {
+            obs: vec![0.0; n * d],
+            reward: vec![0.0; n],
+            term: vec![false; n],
+            trunc: vec![false; n],
+            info: vec![0.0; n * INFO_LEN],
+            final_obs: vec![f32::NAN; n * d],
+            final_mask: vec![false; n],
+        }
+    }
+
+    fn step(&mut self, env: &mut BatchEnv, actions: &[f32]) -> Result<(), EnvError> {
+        let same = env.config().autoreset_mode == AutoresetMode::SameStep;
+        env.step(
+            actions,
+            StepOut {
+                obs: &mut self.obs,
+                reward: &mut self.reward,
+                terminated: &mut self.term,
+                truncated: &mut self.trunc,
+                info: &mut self.info,
+                final_obs: if same { Some((&mut self.final_obs, &mut self.final_mask)) } else { None },
+            },
+        )
+    }
+}
+
+fn pass_through_actions(env: &BatchEnv, obs: &[f32]) -> Vec<f32> {
+    let d = env.obs_dim();
+    let k = env.channels().iter().position(|c| c.name == "demand").unwrap();
+    obs.chunks(d).map(|row| torque_to_action(f64::from(row[k]))).collect()
+}
+
+/// A run of `steps` pass-through steps; returns (obs, reward) history.
+fn run(task: &str, n: usize, seed: u64, threads: usize, steps: usize, opts: Value) -> (Vec<f32>, Vec<f64>) {
+    let mut env = BatchEnv::new(task, n, Some(seed), &opts, Some(threads)).unwrap();
+    let mut b = Bufs::new(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let (mut obs_hist, mut rew_hist) = (b.obs.clone(), Vec::new());
+    for _ in 0..steps {
+        let a = pass_through_actions(&env, &b.obs);
+        b.step(&mut env, &a).unwrap();
+        obs_hist.extend_from_slice(&b.obs);
+        rew_hist.extend_from_slice(&b.reward);
+    }
+    (obs_hist, rew_hist)
+}
+
+#[test]
+fn identical_for_any_thread_count() {
+    for task in ["TipIn-v0", "SpeedTrackingRobust-v0"] {
+        let a = run(task, 600, 11, 1, 60, Value::Null);
+        let b = run(task, 600, 11, 2, 60, Value::Null);
+        let c = run(task, 600, 11, 3, 60, Value::Null);
+        assert_eq!(a, b, "{task}");
+        assert_eq!(a, c, "{task}");
+    }
+}
+
+#[test]
+fn rows_equal_single_instances_with_offset_seeds() {
+    let n = 40;
+    let (obs, rew) = run("TipInRobust-v0", n, 100, 2, 30, Value::Null);
+    let d = 7;
+    for i in [0, 17, 39] {
+        let (o1, r1) = run("TipInRobust-v0", 1, 100 + i as u64, 1, 30, Value::Null);
+        for s in 0..=30 {
+            assert_eq!(&obs[(s * n + i) * d..(s * n + i + 1) * d], &o1[s * d..(s + 1) * d], "env {i} step {s}");
+        }
+        for s in 0..30 {
+            assert_eq!(rew[s * n + i], r1[s]);
+        }
+    }
+}
+
+#[test]
+fn seeds_decide_the_episode() {
+    let a = run("TipIn-v0", 4, 5, 1, 10, Value::Null);
+    let b = run("TipIn-v0", 4, 5, 1, 10, Value::Null);
+    let c = run("TipIn-v0", 4, 6, 1, 10, Value::Null);
+    assert_eq!(a, b);
+    assert_ne!(a.0, c.0);
+}
+
+#[test]
+fn observations_are_finite_and_in_bounds() {
+    for task in crate::tasks::TASK_NAMES {
+        let mut env = BatchEnv::new(task, 64, Some(1), &json!({"observe": "full"}), Some(2)).unwrap();
+        let mut b = Bufs::new(&env);
+        env.reset(None, None, &mut b.obs).unwrap();
+        let mut rng = Rng::new(9);
+        for _ in 0..700 {
+            let a: Vec<f32> = (0..64).map(|_| rng.range(-1.2, 1.2) as f32).collect();
+            b.step(&mut env, &a).unwrap();
+            for row in b.obs.chunks(env.obs_dim()) {
+                for (v, c) in row.iter().zip(env.channels()) {
+                    assert!(v.is_finite() && f64::from(*v) >= c.low && f64::from(*v) <= c.high, "{task} {}", c.name);
+                }
+            }
+            assert!(b.reward.iter().all(|r| r.is_finite() && *r <= 0.0));
+            assert!(!b.term.iter().any(|t| *t));
+        }
+    }
+}
+
+#[test]
+fn next_step_autoreset() {
+    let mut env = BatchEnv::new("TipIn-v0", 3, Some(2), &json!({"episode_seconds": 0.05}), Some(1)).unwrap();
+    let mut b = Bufs::new(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    for k in 0..5 {
+        b.step(&mut env, &[0.0; 3]).unwrap();
+        assert_eq!(b.trunc, vec![k == 4; 3]);
+    }
+    // The next step resets instead of stepping: reward 0, flags clear, a fresh episode.
+    b.step(&mut env, &[0.0; 3]).unwrap();
+    assert_eq!(b.reward, vec![0.0; 3]);
+    assert_eq!(b.trunc, vec![false; 3]);
+    assert!(env.inst.iter().all(|s| s.steps == 0 && !s.ended));
+    b.step(&mut env, &[0.0; 3]).unwrap();
+    assert!(env.inst.iter().all(|s| s.steps == 1));
+}
+
+#[test]
+fn same_step_autoreset_returns_final_observations() {
+    let mut env = BatchEnv::new(
+        "TipIn-v0",
+        2,
+        Some(2),
+        &json!({"episode_seconds": 0.03, "autoreset_mode": "same_step"}),
+        Some(1),
+    )
+    .unwrap();
+    let mut b = Bufs::new(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    b.step(&mut env, &[0.0; 2]).unwrap();
+    b.step(&mut env, &[0.0; 2]).unwrap();
+    let before = env.inst[0].clone();
+    b.step(&mut env, &[0.0; 2]).unwrap();
+    assert_eq!(b.trunc, vec![true; 2]);
+    assert_eq!(b.final_mask, vec![true; 2]);
+    assert!(b.reward.iter().all(|r| *r < 0.0));
+    // Already reset: the returned observation is the new episode's first one.
+    assert!(env.inst.iter().all(|s| s.steps == 0 && !s.ended));
+    assert_ne!(&b.final_obs[..7], &b.obs[..7]);
+    assert!(before.steps == 2);
+}
+
+#[test]
+fn disabled_autoreset_requires_a_masked_reset() {
+    let mut env =
+        BatchEnv::new("TipIn-v0", 2, Some(2), &json!({"episode_seconds": 0.02, "autoreset_mode": "disabled"}), Some(1))
+            .unwrap();
+    let mut b = Bufs::new(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    b.step(&mut env, &[0.0; 2]).unwrap();
+    b.step(&mut env, &[0.0; 2]).unwrap();
+    assert_eq!(b.trunc, vec![true; 2]);
+    let e = b.step(&mut env, &[0.0; 2]).unwrap_err();
+    assert!(e.to_string().contains("reset"), "{e}");
+    let kept = b.obs.clone();
+    env.reset(None, Some(&[true, false]), &mut b.obs).unwrap();
+    assert_eq!(&b.obs[7..], &kept[7..], "unmasked rows keep their observation");
+    assert!(b.step(&mut env, &[0.0; 2]).is_err(), "env 1 still needs a reset");
+    env.reset(None, Some(&[false, true]), &mut b.obs).unwrap();
+    b.step(&mut env, &[0.0; 2]).unwrap();
+}
+
+#[test]
+fn bad_input_is_an_error_and_changes_nothing() {
+    let mut env = BatchEnv::new("TipIn-v0", 4, Some(3), &Value::Null, Some(1)).unwrap();
+    let mut b = Bufs::new(&env);
+    assert_eq!(b.step(&mut env, &[0.0; 4]).unwrap_err(), EnvError::NotReset);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let snapshot = (env.state.clone(), env.last_obs.clone());
+    assert!(matches!(b.step(&mut env, &[0.0; 3]), Err(EnvError::Shape { what: "actions", .. })));
+    assert!(matches!(b.step(&mut env, &[0.0, f32::NAN, 0.0, 0.0]), Err(EnvError::NonFiniteAction { index: 1, .. })));
+    assert!(matches!(b.step(&mut env, &[0.0, 0.0, f32::INFINITY, 0.0]), Err(EnvError::NonFiniteAction { .. })));
+    assert!(env.reset(Some(&[1, 2]), None, &mut b.obs).is_err());
+    assert!(env.reset(None, Some(&[true]), &mut b.obs).is_err());
+    assert_eq!((env.state.clone(), env.last_obs.clone()), snapshot);
+    b.step(&mut env, &[0.0; 4]).unwrap();
+    assert!(BatchEnv::new("TipIn-v0", 0, None, &Value::Null, None).is_err_and(|e| e == EnvError::NumEnvs(0)));
+    assert!(
+        BatchEnv::new("TipIn-v0", 1, None, &json!({"lag_tau": "x"}), None)
+            .err()
+            .unwrap()
+            .to_string()
+            .contains("lag_tau")
+    );
+}
+
+#[test]
+fn out_of_range_actions_are_clipped() {
+    let (a, _) = run("TipIn-v0", 2, 4, 1, 0, Value::Null);
+    let mut env1 = BatchEnv::new("TipIn-v0", 2, Some(4), &Value::Null, Some(1)).unwrap();
+    let mut env2 = BatchEnv::new("TipIn-v0", 2, Some(4), &Value::Null, Some(1)).unwrap();
+    let (mut b1, mut b2) = (Bufs::new(&env1), Bufs::new(&env2));
+    env1.reset(None, None, &mut b1.obs).unwrap();
+    env2.reset(None, None, &mut b2.obs).unwrap();
+    assert_eq!(b1.obs, a);
+    b1.step(&mut env1, &[5.0, -7.0]).unwrap();
+    b2.step(&mut env2, &[1.0, -1.0]).unwrap();
+    assert_eq!(b1.obs, b2.obs);
+    assert_eq!(action_to_torque(1.0), 400.0);
+    assert_eq!(action_to_torque(-1.0), -100.0);
+    assert_eq!(torque_to_action(150.0), 0.0);
+}
+
+#[test]
+fn tip_in_starts_in_equilibrium_and_reference_matches_rigid() {
+    let mut env = BatchEnv::new("TipIn-v0", 8, Some(8), &Value::Null, Some(1)).unwrap();
+    let mut b = Bufs::new(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    for i in 0..8 {
+        let Scenario::TipIn(s) = env.inst[i].scenario else { panic!() };
+        let row = &b.obs[i * 7..(i + 1) * 7];
+        // Steady state: no acceleration, reference 0, demand = T0, previous command = T0.
+        assert!(row[2].abs() < 1e-6 && row[5].abs() < 1e-6, "{row:?}");
+        assert!((f64::from(row[4]) - s.t0).abs() < 1e-3 && (f64::from(row[6]) - s.t0).abs() < 1e-3);
+    }
+}
+
+/// Typical reward-term magnitudes of the pass-through controller; run with `--nocapture` to
+/// see them (the README's table). Asserts the defaults keep both terms comparable.
+#[test]
+fn pass_through_terms_are_balanced() {
+    for task in ["TipIn-v0", "SpeedTracking-v0"] {
+        let n = 256;
+        let mut env = BatchEnv::new(task, n, Some(0), &Value::Null, Some(2)).unwrap();
+        let steps = env.config().episode_steps();
+        let mut b = Bufs::new(&env);
+        env.reset(None, None, &mut b.obs).unwrap();
+        let mut sums = [0.0; 3];
+        for _ in 0..steps {
+            let a = pass_through_actions(&env, &b.obs);
+            b.step(&mut env, &a).unwrap();
+            for row in b.info.chunks(INFO_LEN) {
+                for k in 0..3 {
+                    sums[k] += row[4 + k];
+                }
+            }
+        }
+        let per_episode: Vec<f64> = sums.iter().map(|s| s / n as f64).collect();
+        eprintln!(
+            "{task}: per-episode reward terms track {:.2} jerk {:.2} torque_rate {:.3}",
+            per_episode[0], per_episode[1], per_episode[2]
+        );
+        let ratio = per_episode[0] / per_episode[1];
+        assert!((0.3..3.0).contains(&ratio), "{task}: track/jerk = {ratio}");
+    }
+}

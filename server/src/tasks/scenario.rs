@@ -1,0 +1,169 @@
+//! Per-episode scenarios: the driver's pedal for TipIn, the speed reference for SpeedTracking,
+//! both drawn from an instance's own RNG at reset.
+
+use crate::input::second_order_step;
+use crate::rigid::RigidDriveline;
+use crate::rng::Rng;
+
+/// A TipIn episode: steady state at `t0`, then at `onset` the demand moves to `t1` through the
+/// pedal filter `ωn²/(s² + 2ζωn s + ωn²)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TipInScenario {
+    /// Initial constant torque [N·m], U[0, 150].
+    pub t0: f64,
+    /// Final demand [N·m], U[−80, 400].
+    pub t1: f64,
+    /// Time the pedal moves [s], U[0.2, 1.0].
+    pub onset: f64,
+    /// Pedal filter damping ratio, U[0.5912, 1.2] (the paper's range).
+    pub zeta: f64,
+    /// Pedal filter natural frequency [rad/s]: U[2.6667, 3.3832] (the paper's range) for two
+    /// thirds of the episodes, U[3.3832, 20] (a faster pedal) for the rest.
+    pub omega_n: f64,
+}
+
+impl TipInScenario {
+    /// Draws a scenario.
+    pub fn sample(rng: &mut Rng) -> Self {
+        let t0 = rng.range(0.0, 150.0);
+        let t1 = rng.range(-80.0, 400.0);
+        let onset = rng.range(0.2, 1.0);
+        let zeta = rng.range(0.5912, 1.2);
+        let fast = rng.uniform() < 1.0 / 3.0;
+        let omega_n = if fast { rng.range(3.3832, 20.0) } else { rng.range(2.6667, 3.3832) };
+        Self { t0, t1, onset, zeta, omega_n }
+    }
+
+    /// The driver's torque demand [N·m] at episode time `t` [s].
+    #[inline]
+    pub fn demand(&self, t: f64) -> f64 {
+        if t < self.onset {
+            self.t0
+        } else {
+            self.t0 + (self.t1 - self.t0) * second_order_step(self.zeta, self.omega_n, t - self.onset)
+        }
+    }
+}
+
+/// A piecewise-linear vehicle-speed reference [m/s] over episode time [s].
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpeedProfile {
+    /// Breakpoints `(t, v)` with increasing t, starting at t = 0; held after the last.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Speed range of the stop-and-go references [m/s] (first gear).
+pub const SPEED_MAX: f64 = 8.0;
+/// Largest reference acceleration magnitude [m/s²].
+pub const ACCEL_MAX: f64 = 1.5;
+/// Proportional gain of the SpeedTracking driver model [N·m per m/s].
+pub const DRIVER_GAIN: f64 = 100.0;
+
+impl SpeedProfile {
+    /// Draws a random stop-and-go cycle covering `[0, horizon]` s: a stop, then ramps with
+    /// |accel| in [0.5, 1.5] m/s² to speeds in [1, 8] m/s (a full stop one time in four) and
+    /// holds of 1–4 s.
+    pub fn sample(rng: &mut Rng, horizon: f64) -> Self {
+        let mut points = vec![(0.0, 0.0)];
+        let mut t = rng.range(0.5, 2.0);
+        let mut v = 0.0;
+        points.push((t, v));
+        while t < horizon {
+            let mut target = v;
+            for _ in 0..8 {
+                target = if v > 0.0 && rng.uniform() < 0.25 { 0.0 } else { rng.range(1.0, SPEED_MAX) };
+                if (target - v).abs() >= 0.5 {
+                    break;
+                }
+            }
+            let accel = rng.range(0.5, ACCEL_MAX);
+            t += (target - v).abs() / accel;
+            v = target;
+            points.push((t, v));
+            t += rng.range(1.0, 4.0);
+            points.push((t, v));
+        }
+        Self { points }
+    }
+
+    /// Reference speed [m/s] at time `t`.
+    pub fn value(&self, t: f64) -> f64 {
+        let p = &self.points;
+        match p.partition_point(|&(pt, _)| pt <= t) {
+            0 => p[0].1,
+            k if k == p.len() => p[k - 1].1,
+            k => {
+                let ((t0, v0), (t1, v1)) = (p[k - 1], p[k]);
+                v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+            }
+        }
+    }
+
+    /// Reference acceleration [m/s²] at time `t` (slope of the segment containing t).
+    pub fn slope(&self, t: f64) -> f64 {
+        let p = &self.points;
+        match p.partition_point(|&(pt, _)| pt <= t) {
+            0 => 0.0,
+            k if k == p.len() => 0.0,
+            k => {
+                let ((t0, v0), (t1, v1)) = (p[k - 1], p[k]);
+                (v1 - v0) / (t1 - t0)
+            }
+        }
+    }
+
+    /// The driver model's torque [N·m] at time `t` for a measured vehicle speed `v`: the torque
+    /// the rigid driveline needs to follow the reference, plus [`DRIVER_GAIN`] on the speed error.
+    pub fn driver_torque(&self, rigid: &RigidDriveline, t: f64, v: f64) -> f64 {
+        let (vr, ar) = (self.value(t), self.slope(t));
+        let w = vr / rigid.rw;
+        let feedforward = (rigid.inertia * ar / rigid.rw + rigid.damping * w + rigid.drag * w * w.abs()) / rigid.tr;
+        feedforward + DRIVER_GAIN * (vr - v)
+    }
+}
+
+/// The scenario of one episode.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Scenario {
+    TipIn(TipInScenario),
+    Speed(SpeedProfile),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tip_in_ranges() {
+        let mut rng = Rng::new(3);
+        let mut fast = 0;
+        for _ in 0..3000 {
+            let s = TipInScenario::sample(&mut rng);
+            assert!((0.0..150.0).contains(&s.t0) && (-80.0..400.0).contains(&s.t1));
+            assert!((0.2..1.0).contains(&s.onset) && (0.5912..1.2).contains(&s.zeta));
+            assert!((2.6667..20.0).contains(&s.omega_n));
+            fast += (s.omega_n > 3.3832) as usize;
+            assert_eq!(s.demand(0.0), s.t0);
+            assert!((s.demand(60.0) - s.t1).abs() < 1e-6);
+        }
+        assert!((900..1100).contains(&fast), "{fast}");
+    }
+
+    #[test]
+    fn speed_profiles_respect_limits() {
+        let mut rng = Rng::new(5);
+        for _ in 0..200 {
+            let p = SpeedProfile::sample(&mut rng, 31.0);
+            assert!(p.points.last().unwrap().0 >= 31.0);
+            for w in p.points.windows(2) {
+                assert!(w[1].0 > w[0].0);
+                let slope = (w[1].1 - w[0].1) / (w[1].0 - w[0].0);
+                assert!(slope.abs() <= ACCEL_MAX + 1e-12);
+            }
+            for k in 0..310 {
+                let v = p.value(k as f64 * 0.1);
+                assert!((0.0..=SPEED_MAX).contains(&v));
+            }
+        }
+    }
+}
