@@ -136,8 +136,9 @@ pub struct TaskConfig {
 
 /// Parameter randomisation of the robust variants: vehicle inertia ±20 %, backlash gap ×[0.5, 1.5],
 /// shaft stiffness ±20 %, shaft damping ±30 %, clutch main stiffness ±20 %.
+/// Sorted by name: the order in which the factors are drawn.
 pub const ROBUST_RANDOMIZE: [(&str, f64, f64); 5] =
-    [("Jeq", 0.8, 1.2), ("alpha_bl", 0.5, 1.5), ("Ks", 0.8, 1.2), ("Cs", 0.7, 1.3), ("M2cl", 0.8, 1.2)];
+    [("Cs", 0.7, 1.3), ("Jeq", 0.8, 1.2), ("Ks", 0.8, 1.2), ("M2cl", 0.8, 1.2), ("alpha_bl", 0.5, 1.5)];
 /// Torque delay of the robust variants [control periods].
 pub const ROBUST_DELAY_STEPS: usize = 1;
 /// Actuator lag of the robust variants [s].
@@ -240,6 +241,8 @@ impl TaskConfig {
                     }
                     out.push((spec.name, lo, hi));
                 }
+                // Factors are drawn in name order, whatever order the caller listed them in.
+                out.sort_by(|a, b| a.0.cmp(b.0));
                 self.randomize = out;
             }
             "noise" => {
