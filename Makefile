@@ -12,36 +12,49 @@ STAMPS := .stamps
 BIN := target/release/driveline
 RESULTS := results
 
-.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust clean
+.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env clean
 
-benchmark: build $(STAMPS)/venv
+benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	@mkdir -p $(RESULTS)
 	$(BIN) paper --out $(RESULTS)
 	$(PY) -m driveline_agents.paper_figures $(RESULTS)
 
-test: build $(STAMPS)/venv lint rust-test py-test
+test: build $(STAMPS)/venv $(STAMPS)/py_env lint rust-test py-test
 
 build:
 	cargo build --release --workspace --bins
 
-$(STAMPS)/venv: agents/pyproject.toml
+# Python dependencies: the agents package (editable), the environment package's runtime and
+# extras (gymnasium, stable-baselines3 with torch: about 3 GB, once), maturin to build it.
+$(STAMPS)/venv: agents/pyproject.toml py_env/pyproject.toml
 	@mkdir -p $(STAMPS)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e 'agents[test]'
+	$(PY) -m pip install -q -e 'agents[test]' 'maturin>=1.5,<2' 'gymnasium>=1.0' 'stable-baselines3>=2.3'
+	@touch $@
+
+# The PyO3 extension, rebuilt when any Rust or package source changes (editable install).
+PY_ENV_SOURCES := $(shell find server/src py_env/src py_env/python -type f -not -name '*.so' -not -path '*/__pycache__/*') \
+	server/Cargo.toml py_env/Cargo.toml py_env/pyproject.toml Cargo.toml
+$(STAMPS)/py_env: $(STAMPS)/venv $(PY_ENV_SOURCES)
+	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH $(VENV)/bin/maturin develop --release -q -m py_env/Cargo.toml
 	@touch $@
 
 lint: $(STAMPS)/venv
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets --release -- -D warnings
-	$(VENV)/bin/ruff check agents tests
-	$(VENV)/bin/ruff format --check agents tests
+	$(VENV)/bin/ruff check agents tests py_env/python py_env/benchmarks
+	$(VENV)/bin/ruff format --check agents tests py_env/python py_env/benchmarks
 
 rust-test:
 	cargo test --release --workspace
 
-py-test: build $(STAMPS)/venv
+py-test: build $(STAMPS)/venv $(STAMPS)/py_env
 	$(PY) -m pytest -q tests
+
+# Python-path throughput: vector env, gymnasium.make, NumPy baseline (README table).
+bench-env: $(STAMPS)/py_env
+	$(PY) py_env/benchmarks/bench_env.py
 
 # Accuracy and cost of the integration schemes against the independent reference (README table).
 accuracy:

@@ -155,6 +155,41 @@ pub fn channels(family: Family, observe: Observe) -> Vec<Channel> {
     out
 }
 
+/// The specification of a configured task as JSON: observation and action spaces (names,
+/// units, bounds, dtype), info fields, episode length and the resolved configuration. The gRPC
+/// `GetSpec` and the Python package's spaces are built from this.
+pub fn spec_json(cfg: &TaskConfig) -> serde_json::Value {
+    let chans = channels(cfg.task.family, cfg.observe);
+    serde_json::json!({
+        "task": cfg.task.name(),
+        "tasks": TASK_NAMES,
+        "observation": {
+            "shape": [chans.len()],
+            "dtype": "float32",
+            "names": chans.iter().map(|c| c.name).collect::<Vec<_>>(),
+            "units": chans.iter().map(|c| c.unit).collect::<Vec<_>>(),
+            "low": chans.iter().map(|c| c.low).collect::<Vec<_>>(),
+            "high": chans.iter().map(|c| c.high).collect::<Vec<_>>(),
+            "docs": chans.iter().map(|c| c.doc).collect::<Vec<_>>(),
+        },
+        "action": {
+            "shape": [1],
+            "dtype": "float32",
+            "names": ["torque_command"],
+            "units": ["-"],
+            "low": [-1.0],
+            "high": [1.0],
+            "docs": [format!("engine torque command, mapped linearly from [-1, 1] onto [{}, {}] N*m; clipped", TORQUE_LIMITS.0, TORQUE_LIMITS.1)],
+            "torque_limits": [TORQUE_LIMITS.0, TORQUE_LIMITS.1],
+        },
+        "info_fields": INFO_FIELDS.iter().map(|f| f.0).collect::<Vec<_>>(),
+        "info_docs": INFO_FIELDS.iter().map(|f| f.1).collect::<Vec<_>>(),
+        "episode_steps": cfg.episode_steps(),
+        "control_period": cfg.control_period,
+        "config": cfg.to_json(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,80 @@
+"""Native module of driveline_env (Rust, PyO3). Use the classes of ``driveline_env`` instead."""
+
+import numpy as np
+import numpy.typing as npt
+
+STATE_NAMES: list[str]
+"""Names of the plant state returned by ``BatchEnv.plant_state``."""
+COLUMNS: list[str]
+"""Columns returned by ``simulate``."""
+
+class BatchEnv:
+    """A batch of driveline environments of one task, stepped in one call (GIL released)."""
+
+    def __init__(
+        self, task: str, num_envs: int, seed: int | None = None, config: str = "{}", threads: int | None = None
+    ) -> None:
+        """Creates ``num_envs`` instances of ``task``; ``config`` is a JSON object of options.
+
+        :raises ValueError: unknown task, unknown or invalid option (named in the message).
+        """
+    def reset(
+        self, seeds: npt.NDArray[np.uint64] | None = None, mask: npt.NDArray[np.bool_] | None = None
+    ) -> npt.NDArray[np.float32]:
+        """Resets the masked instances (all if None), reseeding them from ``seeds``; returns
+        every instance's observation, shape (num_envs, obs_dim)."""
+    def step(
+        self, actions: npt.NDArray[np.float32]
+    ) -> tuple[
+        npt.NDArray[np.float32],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.float64],
+        tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]] | None,
+    ]:
+        """Steps with one action per instance; returns (obs, reward, terminated, truncated, info,
+        (final_obs, final_mask) or None).
+
+        :raises ValueError: wrong number of actions, non-finite action.
+        :raises RuntimeError: step before reset; an ended instance with autoreset disabled.
+        """
+    def plant_state(self) -> npt.NDArray[np.float64]:
+        """True plant state, shape (num_envs, 7)."""
+    @property
+    def num_envs(self) -> int: ...
+    @property
+    def obs_dim(self) -> int: ...
+    @property
+    def threads(self) -> int: ...
+    @property
+    def task(self) -> str: ...
+    @property
+    def config(self) -> str:
+        """Resolved configuration, JSON."""
+    @property
+    def spec(self) -> str:
+        """Task specification (spaces, info fields, configuration), JSON."""
+
+def tasks() -> list[str]:
+    """Names of the registered tasks."""
+
+def task_spec(task: str, config: str = "{}") -> str:
+    """Specification of ``task`` under the JSON options ``config``, as JSON."""
+
+def info_names() -> list[str]:
+    """Names of the info columns of ``BatchEnv.step``."""
+
+def params(overrides: str = "{}") -> dict[str, float]:
+    """Effective plant parameters (paper preset plus JSON ``overrides``), validated."""
+
+def simulate(
+    input: str,
+    duration: float = 5.0,
+    rate: float = 1000.0,
+    linear: bool = False,
+    params: str = "{}",
+    scheme: str = "exact",
+    substep: float | None = None,
+) -> dict[str, npt.NDArray[np.float64]]:
+    """Open-loop simulation from rest; ``input`` is a JSON object describing the torque profile."""

@@ -1,0 +1,251 @@
+"""Gymnasium ``Env`` and ``VectorEnv`` over the Rust batch engine.
+
+``DrivelineVectorEnv`` is one Rust batch of ``num_envs`` instances; ``DrivelineEnv`` is a batch of
+one. Both take the task's options as keyword arguments (see the README's task section):
+
+========================  =============================================================
+option                    meaning (default)
+========================  =============================================================
+``params``                dict of plant parameters by the paper's symbols (paper table)
+``randomize``             dict ``name: [low, high]`` of per-episode factors (robust tasks)
+``noise``                 sensor-noise scale, or dict ``channel: std`` (robust: 1.0)
+``delay_steps``           control periods of torque delay (robust: 1, else 0)
+``lag_tau``               first-order actuator lag [s] (robust: 0.05, else 0)
+``control_period``        [s] (0.01)
+``episode_seconds``       [s] (TipIn 5, SpeedTracking 30)
+``reward_weights``        dict with ``track``, ``jerk``, ``torque_rate``
+``observe``               ``"default"`` or ``"full"`` (adds the true plant state)
+``autoreset_mode``        vector env only: ``"next_step"`` (default), ``"same_step"``, ``"disabled"``
+``substep``               integration substep [s] (0.001)
+========================  =============================================================
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from driveline_env.options import open_batch, task_name
+
+_AUTORESET = {
+    "next_step": AutoresetMode.NEXT_STEP,
+    "same_step": AutoresetMode.SAME_STEP,
+    "disabled": AutoresetMode.DISABLED,
+}
+
+
+def spaces_from_spec(spec: dict[str, Any]) -> tuple[spaces.Box, spaces.Box]:
+    """Single-instance observation and action spaces of a task specification."""
+    obs = spec["observation"]
+    act = spec["action"]
+    observation_space = spaces.Box(
+        low=np.asarray(obs["low"], dtype=np.float32),
+        high=np.asarray(obs["high"], dtype=np.float32),
+        dtype=np.float32,
+    )
+    action_space = spaces.Box(
+        low=np.asarray(act["low"], dtype=np.float32),
+        high=np.asarray(act["high"], dtype=np.float32),
+        dtype=np.float32,
+    )
+    return observation_space, action_space
+
+
+def as_actions(actions: Any, num_envs: int) -> np.ndarray:
+    """Validates a batch of actions: shape (num_envs,) or (num_envs, 1), finite numbers."""
+    try:
+        a = np.asarray(actions, dtype=np.float32)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"actions must be numbers, got {type(actions).__name__}: {e}") from None
+    if a.shape not in ((num_envs,), (num_envs, 1)) and not (num_envs == 1 and a.shape in ((), (1,), (1, 1))):
+        raise ValueError(f"actions must have shape ({num_envs}, 1) or ({num_envs},), got {a.shape}")
+    a = np.ascontiguousarray(a.reshape(num_envs))
+    if not np.all(np.isfinite(a)):
+        bad = int(np.flatnonzero(~np.isfinite(a))[0])
+        raise ValueError(f"action of env {bad} is {a[bad]}: actions must be finite")
+    return a
+
+
+def _seeds(seed: int | list[int] | None, num_envs: int) -> np.ndarray | None:
+    if seed is None:
+        return None
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        seeds = [int(seed) + i for i in range(num_envs)]
+    else:
+        seeds = list(seed)
+        if len(seeds) != num_envs:
+            raise ValueError(f"seed list must have {num_envs} entries, got {len(seeds)}")
+    if any(s is None or isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
+        raise ValueError(f"seeds must be non-negative ints, got {seed!r}")
+    return np.asarray(seeds, dtype=np.uint64)
+
+
+class DrivelineVectorEnv(VectorEnv):
+    """``num_envs`` driveline instances of one task, stepped by the Rust engine in one call.
+
+    Batch actions (num_envs, 1) → Rust ``BatchEnv.step`` (GIL released, split over threads) →
+    observations (num_envs, obs_dim) float32, rewards float64, terminations, truncations and an
+    info dict of arrays (every reward term and diagnostic, see ``info_names()``).
+
+    ``reset(seed=s)`` seeds instance *i* with ``s + i`` (Gymnasium's convention), so row *i*
+    equals a ``DrivelineEnv`` reset with ``seed=s + i``. ``options={"reset_mask": mask}`` resets
+    only the masked instances (the others keep their state and observation).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        task: str = "TipIn-v0",
+        num_envs: int = 1,
+        *,
+        render_mode: str | None = None,
+        threads: int | None = None,
+        backend: str | None = None,
+        **options: Any,
+    ) -> None:
+        if render_mode is not None:
+            raise ValueError("DrivelineVectorEnv has no render modes; render a DrivelineEnv instead")
+        mode = options.get("autoreset_mode", "next_step")
+        if isinstance(mode, AutoresetMode):
+            options["autoreset_mode"] = {v: k for k, v in _AUTORESET.items()}[mode]
+        self._batch = open_batch(task, num_envs, options, threads=threads, backend=backend)
+        self.spec_dict: dict[str, Any] = json.loads(self._batch.spec)
+        self.task = task_name(task)
+        self.num_envs = self._batch.num_envs
+        self.single_observation_space, self.single_action_space = spaces_from_spec(self.spec_dict)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.metadata = {**self.metadata, "autoreset_mode": _AUTORESET[self.spec_dict["config"]["autoreset_mode"]]}
+        self.render_mode = None
+        self.observation_names: list[str] = self.spec_dict["observation"]["names"]
+        self.info_names: list[str] = self.spec_dict["info_fields"]
+        self._all = np.ones(self.num_envs, dtype=bool)
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The resolved configuration (every option, defaults filled in)."""
+        return self.spec_dict["config"]
+
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        seeds = _seeds(seed, self.num_envs)
+        # The wrapper's own np_random follows the first instance's seed.
+        super().reset(seed=None if seeds is None else int(seeds[0]))
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}: only 'reset_mask' is accepted")
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
+                raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},)")
+            mask = np.ascontiguousarray(mask)
+        obs = self._batch.reset(seeds, mask)
+        return obs, {}
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        obs, reward, terminated, truncated, info, finals = self._batch.step(as_actions(actions, self.num_envs))
+        infos = self._infos(info, self._all)
+        if finals is not None and finals[1].any():
+            final_obs, final_mask = finals
+            objs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(final_mask):
+                objs[i] = final_obs[i]
+            infos["final_obs"] = objs
+            infos["_final_obs"] = final_mask
+            infos["final_info"] = self._infos(info, final_mask)
+            infos["_final_info"] = final_mask
+        return obs, reward, terminated, truncated, infos
+
+    def _infos(self, info: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, name in enumerate(self.info_names):
+            out[name] = info[:, k]
+            out["_" + name] = mask
+        return out
+
+    def plant_state(self) -> np.ndarray:
+        """True plant state (num_envs, 7): three twists [rad], four speeds [rad/s]."""
+        return self._batch.plant_state()
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self._batch = None  # type: ignore[assignment]
+
+
+class DrivelineEnv(gym.Env):
+    """One driveline instance of a task (a Rust batch of one); see the README for each task's
+    action and observation tables, reward, starting state and episode end.
+
+    Episodes end by truncation at ``episode_seconds``; termination happens only if the state
+    becomes non-finite (``info["diverged"] == 1``). Stepping after the episode has ended raises
+    ``RuntimeError`` until ``reset()`` is called.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(
+        self,
+        task: str = "TipIn-v0",
+        *,
+        render_mode: str | None = None,
+        backend: str | None = None,
+        **options: Any,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if "autoreset_mode" in options:
+            raise ValueError("autoreset_mode is an option of the vector environments only")
+        self._batch = open_batch(task, 1, {**options, "autoreset_mode": "disabled"}, threads=1, backend=backend)
+        self.spec_dict: dict[str, Any] = json.loads(self._batch.spec)
+        self.task = task_name(task)
+        self.observation_space, self.action_space = spaces_from_spec(self.spec_dict)
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.spec_dict["control_period"])}
+        self.observation_names: list[str] = self.spec_dict["observation"]["names"]
+        self.info_names: list[str] = self.spec_dict["info_fields"]
+        self._history: list[tuple[float, ...]] = []
+        self._t = 0.0
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The resolved configuration (every option, defaults filled in)."""
+        return self.spec_dict["config"]
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        seeds = _seeds(seed, 1)
+        super().reset(seed=seed)
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}: DrivelineEnv.reset takes none")
+        obs = self._batch.reset(seeds, None)[0]
+        self._t = 0.0
+        self._history = []
+        return obs, {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, float]]:
+        obs, reward, terminated, truncated, info, _ = self._batch.step(as_actions(action, 1))
+        row = info[0]
+        out = {name: float(v) for name, v in zip(self.info_names, row, strict=True)}
+        self._t += self.spec_dict["control_period"]
+        if self.render_mode is not None:
+            self._history.append((self._t, out["accel"], out["reference"], out["engine_torque"], out["vehicle_speed"]))
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), out
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        from driveline_env.render import draw_episode
+
+        return draw_episode(self.spec_dict, self._history)
+
+    def plant_state(self) -> np.ndarray:
+        """True plant state (7,): three twists [rad], four speeds [rad/s]."""
+        return self._batch.plant_state()[0]

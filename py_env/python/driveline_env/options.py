@@ -1,0 +1,76 @@
+"""Turning Python keyword options into the JSON object the Rust engine parses (one parser for
+every front end), and opening a batch on a backend."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from driveline_env import _core
+
+#: Options every task accepts; see the README's task section for meanings, units and defaults.
+OPTION_NAMES = (
+    "params",
+    "randomize",
+    "noise",
+    "delay_steps",
+    "lag_tau",
+    "control_period",
+    "episode_seconds",
+    "reward_weights",
+    "observe",
+    "autoreset_mode",
+    "substep",
+)
+
+
+def _plain(value: Any) -> Any:
+    """NumPy scalars and arrays, tuples and enums as plain JSON values."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if hasattr(value, "value") and not isinstance(value, (int, float, str, bool)):
+        return value.value  # enums such as gymnasium.vector.AutoresetMode
+    return value
+
+
+def config_json(options: Mapping[str, Any]) -> str:
+    """The options as the JSON object `BatchEnv` reads; unknown names are reported by the engine."""
+    plain = {k: _plain(v) for k, v in options.items() if v is not None}
+    for key, value in plain.items():
+        try:
+            json.dumps(value, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"option `{key}`: {value!r} is not a finite number or JSON value ({e})") from None
+    return json.dumps(plain)
+
+
+def task_name(task: str) -> str:
+    """``driveline_env/TipIn-v0`` or ``TipIn-v0`` → ``TipIn-v0``."""
+    return task.removeprefix("driveline_env/")
+
+
+def open_batch(
+    task: str,
+    num_envs: int,
+    options: Mapping[str, Any],
+    *,
+    seed: int | None = None,
+    threads: int | None = None,
+    backend: str | None = None,
+) -> _core.BatchEnv:
+    """A batch of `num_envs` instances of `task` on `backend` (``None`` or ``"inprocess"``: this
+    process, no server needed)."""
+    if backend not in (None, "inprocess"):
+        raise ValueError(f"unsupported backend {backend!r}: use None or 'inprocess'")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+        raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    return _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)

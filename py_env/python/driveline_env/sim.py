@@ -1,0 +1,70 @@
+"""Open-loop simulation from rest: the CLI's ``driveline simulate`` as a function returning arrays."""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import numpy as np
+
+from driveline_env import _core
+from driveline_env.options import _plain
+
+
+def simulate(
+    step: float | None = None,
+    *,
+    input: str | os.PathLike[str] | Any = None,
+    onset: float = 0.0,
+    filter: tuple[float, float] | None = None,
+    ramp: float | None = None,
+    duration: float = 5.0,
+    rate: float = 1000.0,
+    linear: bool = False,
+    params: dict[str, float] | None = None,
+    scheme: str = "exact",
+    substep: float | None = None,
+) -> dict[str, np.ndarray]:
+    """Simulate an engine-torque input from rest and sample every output.
+
+    :param step: final torque [N·m] of a step from 0 at ``onset`` [s].
+    :param input: instead of ``step``: a CSV path (header ``t,te``) or an array of rows
+        ``(t [s], te [N·m])``, held from each row's time to the next (zero-order hold).
+    :param filter: ``(zeta, omega_n [rad/s])``: pass the step through ωn²/(s²+2ζωn s+ωn²).
+    :param ramp: turn the step into a ramp lasting this many seconds.
+    :param duration: simulated time [s] (default 5).
+    :param rate: output samples per second [Hz] (default 1000).
+    :param linear: simulate the linearised twin.
+    :param params: parameter overrides by the paper's symbols.
+    :returns: ``{column: float64 array}`` with the columns of ``driveline simulate``
+        (``t, te, engine_speed, ..., accel, jerk, ..., accel_rigid``).
+    """
+    if (step is None) == (input is None):
+        raise ValueError("give exactly one of step= or input=")
+    if step is not None:
+        if filter is not None and ramp is not None:
+            raise ValueError("filter= and ramp= cannot be combined")
+        if filter is not None:
+            zeta, omega_n = filter
+            spec: dict[str, Any] = {"kind": "filtered", "to": step, "onset": onset, "zeta": zeta, "omega_n": omega_n}
+        elif ramp is not None:
+            spec = {"kind": "ramp", "to": step, "onset": onset, "duration": ramp}
+        else:
+            spec = {"kind": "step", "to": step, "onset": onset}
+    elif isinstance(input, (str, os.PathLike)):
+        spec = {"kind": "csv", "path": os.fspath(input)}
+    else:
+        rows = np.asarray(input, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != 2:
+            raise ValueError(f"input rows must have shape (M, 2) = (t, te), got {rows.shape}")
+        spec = {"kind": "table", "rows": rows.tolist()}
+    return _core.simulate(
+        json.dumps(_plain(spec)),
+        duration=float(duration),
+        rate=float(rate),
+        linear=bool(linear),
+        params=json.dumps(_plain(params or {})),
+        scheme=scheme,
+        substep=substep,
+    )

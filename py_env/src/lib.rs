@@ -1,0 +1,295 @@
+//! `driveline_env._core`: the driveline batch engine and open-loop simulation for Python.
+//!
+//! A thin adapter: arrays cross as NumPy buffers (no per-instance Python work), the GIL is
+//! released while the engine steps, and every library error becomes a Python exception with the
+//! library's message (see `error.rs`). Options travel as a JSON object so that the Python
+//! package, the gRPC service and the CLI share one parser and one set of error messages.
+
+mod error;
+
+use driveline::batch::{BatchEnv, INFO_LEN, StepOut};
+use driveline::input::InputProfile;
+use driveline::integrator::Scheme;
+use driveline::model::{ModelKind, NX};
+use driveline::params::DrivelineParams;
+use driveline::sim::{COLUMNS, SimConfig};
+use driveline::tasks::{INFO_FIELDS, TASK_NAMES, TaskConfig, spec_json};
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use serde_json::Value;
+
+use crate::error::{config_err, env_err, sim_err};
+
+fn parse_json(what: &str, text: &str) -> PyResult<Value> {
+    serde_json::from_str(text).map_err(|e| PyValueError::new_err(format!("{what}: invalid JSON: {e}")))
+}
+
+/// A batch of driveline environments of one task, stepped in one call.
+#[pyclass(name = "BatchEnv", module = "driveline_env._core")]
+struct PyBatchEnv {
+    inner: BatchEnv,
+}
+
+type StepResult<'py> = (
+    Bound<'py, PyArray2<f32>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray2<f64>>,
+    Option<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<bool>>)>,
+);
+
+#[pymethods]
+impl PyBatchEnv {
+    #[new]
+    #[pyo3(signature = (task, num_envs, seed=None, config="{}", threads=None))]
+    fn new(task: &str, num_envs: usize, seed: Option<u64>, config: &str, threads: Option<usize>) -> PyResult<Self> {
+        let options = parse_json("config", config)?;
+        let inner = BatchEnv::new(task, num_envs, seed, &options, threads).map_err(env_err)?;
+        Ok(Self { inner })
+    }
+
+    /// Resets the masked instances (all if `mask` is None), reseeding them from `seeds` if given;
+    /// returns every instance's observation, shape (num_envs, obs_dim), float32.
+    #[pyo3(signature = (seeds=None, mask=None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        seeds: Option<PyReadonlyArray1<'py, u64>>,
+        mask: Option<PyReadonlyArray1<'py, bool>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let (n, d) = (self.inner.num_envs(), self.inner.obs_dim());
+        let seeds = seeds.as_ref().map(|s| s.as_slice()).transpose()?;
+        let mask = mask.as_ref().map(|m| m.as_slice()).transpose()?;
+        let mut obs = vec![0.0f32; n * d];
+        let env = &mut self.inner;
+        py.detach(|| env.reset(seeds, mask, &mut obs)).map_err(env_err)?;
+        to_2d(py, obs, n, d)
+    }
+
+    /// Steps every instance with `actions` (float32, one per instance, in [-1, 1]; clipped);
+    /// returns (obs, reward, terminated, truncated, info[num_envs, len(info_names)],
+    /// (final_obs, final_mask) in same-step autoreset mode else None).
+    fn step<'py>(&mut self, py: Python<'py>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
+        let (n, d) = (self.inner.num_envs(), self.inner.obs_dim());
+        let actions = actions.as_slice()?;
+        let same_step = self.inner.config().autoreset_mode == driveline::tasks::AutoresetMode::SameStep;
+        let mut obs = vec![0.0f32; n * d];
+        let mut reward = vec![0.0f64; n];
+        let mut terminated = vec![false; n];
+        let mut truncated = vec![false; n];
+        let mut info = vec![0.0f64; n * INFO_LEN];
+        let mut final_obs = if same_step { vec![0.0f32; n * d] } else { Vec::new() };
+        let mut final_mask = vec![false; if same_step { n } else { 0 }];
+        let env = &mut self.inner;
+        py.detach(|| {
+            env.step(
+                actions,
+                StepOut {
+                    obs: &mut obs,
+                    reward: &mut reward,
+                    terminated: &mut terminated,
+                    truncated: &mut truncated,
+                    info: &mut info,
+                    final_obs: same_step.then_some((&mut final_obs[..], &mut final_mask[..])),
+                },
+            )
+        })
+        .map_err(env_err)?;
+        let finals = if same_step { Some((to_2d(py, final_obs, n, d)?, final_mask.into_pyarray(py))) } else { None };
+        Ok((
+            to_2d(py, obs, n, d)?,
+            reward.into_pyarray(py),
+            terminated.into_pyarray(py),
+            truncated.into_pyarray(py),
+            to_2d(py, info, n, INFO_LEN)?,
+            finals,
+        ))
+    }
+
+    /// True plant state of every instance, shape (num_envs, 7): clutch, backlash, shaft twist
+    /// [rad]; engine, transmission, coupling, wheel speed [rad/s].
+    fn plant_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let n = self.inner.num_envs();
+        let mut out = Vec::with_capacity(n * NX);
+        for i in 0..n {
+            out.extend(self.inner.state_of(i).iter().flat_map(|x| x.iter().copied()));
+        }
+        to_2d(py, out, n, NX)
+    }
+
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.inner.num_envs()
+    }
+
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.inner.obs_dim()
+    }
+
+    #[getter]
+    fn threads(&self) -> usize {
+        self.inner.threads()
+    }
+
+    #[getter]
+    fn task(&self) -> &'static str {
+        self.inner.config().task.name()
+    }
+
+    /// The resolved configuration as JSON.
+    #[getter]
+    fn config(&self) -> String {
+        self.inner.config().to_json().to_string()
+    }
+
+    /// The task's specification (observation and action spaces, info fields, configuration) as JSON.
+    #[getter]
+    fn spec(&self) -> String {
+        spec_json(self.inner.config()).to_string()
+    }
+
+    fn __repr__(&self) -> String {
+        format!("BatchEnv(task={:?}, num_envs={}, threads={})", self.task(), self.num_envs(), self.threads())
+    }
+}
+
+fn to_2d<T: numpy::Element>(py: Python<'_>, v: Vec<T>, rows: usize, cols: usize) -> PyResult<Bound<'_, PyArray2<T>>> {
+    let a = Array2::from_shape_vec((rows, cols), v).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(a.into_pyarray(py))
+}
+
+/// Names of the registered tasks.
+#[pyfunction]
+fn tasks() -> Vec<&'static str> {
+    TASK_NAMES.to_vec()
+}
+
+/// The specification of `task` under the JSON options `config`, as JSON.
+#[pyfunction]
+#[pyo3(signature = (task, config="{}"))]
+fn task_spec(task: &str, config: &str) -> PyResult<String> {
+    let cfg = TaskConfig::from_json(task, &parse_json("config", config)?).map_err(config_err)?;
+    Ok(spec_json(&cfg).to_string())
+}
+
+/// Names of the info columns returned by `BatchEnv.step`.
+#[pyfunction]
+fn info_names() -> Vec<&'static str> {
+    INFO_FIELDS.iter().map(|f| f.0).collect()
+}
+
+/// The effective parameter set (paper preset with `overrides` applied) as a dict, validated.
+#[pyfunction]
+#[pyo3(signature = (overrides="{}"))]
+fn params<'py>(py: Python<'py>, overrides: &str) -> PyResult<Bound<'py, PyDict>> {
+    let p = params_from_json(overrides)?;
+    let d = PyDict::new(py);
+    for spec in driveline::params::PARAM_SPECS {
+        d.set_item(spec.name, p.get(spec.name))?;
+    }
+    Ok(d)
+}
+
+fn params_from_json(text: &str) -> PyResult<DrivelineParams> {
+    let v = parse_json("params", text)?;
+    let mut p = DrivelineParams::default();
+    let map = v.as_object().ok_or_else(|| PyValueError::new_err("params must be a dict of NAME: value"))?;
+    for (name, val) in map {
+        let x =
+            val.as_f64().ok_or_else(|| PyValueError::new_err(format!("parameter {name}: `{val}` is not a number")))?;
+        p.set(name, x).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    }
+    Ok(p)
+}
+
+/// Open-loop simulation from rest (the CLI's `driveline simulate`). `input` is a JSON object:
+/// `{"kind": "step"|"ramp"|"filtered"|"table"|"constant", ...}`; returns {column: float64 array}.
+// One argument per Python keyword argument of `driveline_env.simulate`.
+#[allow(clippy::too_many_arguments)]
+#[pyfunction]
+#[pyo3(signature = (input, duration=5.0, rate=1000.0, linear=false, params="{}", scheme="exact", substep=None))]
+fn simulate<'py>(
+    py: Python<'py>,
+    input: &str,
+    duration: f64,
+    rate: f64,
+    linear: bool,
+    params: &str,
+    scheme: &str,
+    substep: Option<f64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let profile = input_from_json(&parse_json("input", input)?)?;
+    let scheme = match scheme {
+        "exact" => Scheme::Exact { substep: substep.unwrap_or(1e-3) },
+        "exact-no-events" => Scheme::ExactNoEvents { substep: substep.unwrap_or(1e-3) },
+        "rk4" => Scheme::Rk4 { substep: substep.unwrap_or(1e-4) },
+        other => {
+            return Err(PyValueError::new_err(format!("scheme must be exact, exact-no-events or rk4, got {other:?}")));
+        }
+    };
+    let cfg = SimConfig {
+        params: params_from_json(params)?,
+        kind: if linear { ModelKind::Linear } else { ModelKind::Nonlinear },
+        duration,
+        rate,
+        scheme,
+        initial: None,
+    };
+    let traj = py.detach(|| driveline::sim::simulate(&cfg, &profile)).map_err(sim_err)?;
+    let d = PyDict::new(py);
+    for (name, _) in COLUMNS {
+        d.set_item(*name, traj.column(name).unwrap_or_default().into_pyarray(py))?;
+    }
+    Ok(d)
+}
+
+fn input_from_json(v: &Value) -> PyResult<InputProfile> {
+    let bad = |m: String| PyValueError::new_err(format!("input: {m}"));
+    let get = |k: &str| v.get(k).and_then(Value::as_f64);
+    let need = |k: &str| get(k).ok_or_else(|| bad(format!("missing number `{k}`")));
+    let kind = v.get("kind").and_then(Value::as_str).ok_or_else(|| bad("missing `kind`".into()))?;
+    let from = get("from").unwrap_or(0.0);
+    let onset = get("onset").unwrap_or(0.0);
+    let profile = match kind {
+        "constant" => InputProfile::Constant(need("value")?),
+        "step" => InputProfile::Step { from, to: need("to")?, onset },
+        "ramp" => InputProfile::Ramp { from, to: need("to")?, onset, duration: need("duration")? },
+        "filtered" => {
+            InputProfile::Filtered { from, to: need("to")?, onset, zeta: need("zeta")?, omega_n: need("omega_n")? }
+        }
+        "table" => {
+            let rows = v.get("rows").and_then(Value::as_array).ok_or_else(|| bad("missing `rows`".into()))?;
+            let mut out = Vec::with_capacity(rows.len());
+            for (i, r) in rows.iter().enumerate() {
+                let pair = r.as_array().filter(|a| a.len() == 2).and_then(|a| Some((a[0].as_f64()?, a[1].as_f64()?)));
+                out.push(pair.ok_or_else(|| bad(format!("row {i}: expected [t, te]")))?);
+            }
+            InputProfile::Table(out)
+        }
+        "csv" => {
+            let path = v.get("path").and_then(Value::as_str).ok_or_else(|| bad("missing `path`".into()))?;
+            InputProfile::from_csv_file(std::path::Path::new(path)).map_err(|e| PyValueError::new_err(e.to_string()))?
+        }
+        other => return Err(bad(format!("unknown kind `{other}`"))),
+    };
+    profile.validate().map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(profile)
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyBatchEnv>()?;
+    m.add_function(wrap_pyfunction!(tasks, m)?)?;
+    m.add_function(wrap_pyfunction!(task_spec, m)?)?;
+    m.add_function(wrap_pyfunction!(info_names, m)?)?;
+    m.add_function(wrap_pyfunction!(params, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add("STATE_NAMES", driveline::tasks::STATE_CHANNELS.iter().map(|c| c.name).collect::<Vec<_>>())?;
+    m.add("COLUMNS", COLUMNS.iter().map(|c| c.0).collect::<Vec<_>>())?;
+    Ok(())
+}

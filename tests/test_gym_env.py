@@ -1,0 +1,249 @@
+"""Gymnasium conformance and semantics of DrivelineEnv / DrivelineVectorEnv (in-process backend)."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode
+
+import driveline_env
+from driveline_env import DrivelineEnv, DrivelineVectorEnv
+
+IDS = driveline_env.TASK_IDS
+
+
+def pass_through(env, obs: np.ndarray) -> np.ndarray:
+    """Engine torque = driver demand, as actions in [-1, 1]."""
+    k = env.observation_names.index("demand")
+    return ((obs[..., k] + 100.0) / 500.0 * 2.0 - 1.0).astype(np.float32).reshape(-1, 1)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_check_env_passes_without_warnings(env_id: str) -> None:
+    env = gym.make(env_id)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped, skip_render_check=True)
+    assert env.observation_space.dtype == np.float32
+    assert env.action_space.shape == (1,)
+
+
+def test_registered_ids_and_spaces() -> None:
+    assert set(IDS) == {
+        "driveline_env/TipIn-v0",
+        "driveline_env/TipInRobust-v0",
+        "driveline_env/SpeedTracking-v0",
+        "driveline_env/SpeedTrackingRobust-v0",
+    }
+    env = gym.make("driveline_env/TipIn-v0")
+    assert env.unwrapped.observation_names == [
+        "engine_speed",
+        "wheel_speed",
+        "accel",
+        "jerk",
+        "demand",
+        "accel_ref",
+        "prev_torque",
+    ]
+    full = gym.make("driveline_env/SpeedTracking-v0", observe="full")
+    assert full.observation_space.shape == (17,)
+    assert np.all(np.isfinite(full.observation_space.low)) and np.all(np.isfinite(full.observation_space.high))
+
+
+def test_make_vec_with_vector_entry_point() -> None:
+    venv = gym.make_vec("driveline_env/TipIn-v0", num_envs=8, vectorization_mode="vector_entry_point")
+    assert isinstance(venv.unwrapped, DrivelineVectorEnv)
+    assert venv.num_envs == 8
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    obs, info = venv.reset(seed=3)
+    assert obs.shape == (8, 7) and obs.dtype == np.float32
+    obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
+    assert rew.shape == (8,) and term.dtype == np.bool_ and set(driveline_env.info_names()) <= set(info)
+    assert info["_accel"].all()
+
+
+def rollout(env: gym.Env, seed: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    obs, _ = env.reset(seed=seed)
+    history, rewards = [obs], []
+    for _ in range(steps):
+        obs, r, term, trunc, _ = env.step(pass_through(env.unwrapped, obs))
+        history.append(obs)
+        rewards.append(r)
+    return np.array(history), np.array(rewards)
+
+
+def test_same_seed_same_trajectory_different_seed_different() -> None:
+    env = gym.make("driveline_env/TipInRobust-v0")
+    a, ra = rollout(env, 7, 50)
+    b, rb = rollout(env, 7, 50)
+    c, _ = rollout(env, 8, 50)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(ra, rb)
+    assert not np.array_equal(a, c)
+
+
+@pytest.mark.parametrize("env_id", ["driveline_env/TipInRobust-v0", "driveline_env/SpeedTracking-v0"])
+def test_vector_rows_equal_single_envs(env_id: str) -> None:
+    n, steps, seed = 6, 40, 100
+    venv = DrivelineVectorEnv(driveline_env.options.task_name(env_id), n)
+    obs, _ = venv.reset(seed=seed)
+    vec_hist, vec_rew = [obs], []
+    for _ in range(steps):
+        obs, r, *_ = venv.step(pass_through(venv, obs))
+        vec_hist.append(obs)
+        vec_rew.append(r)
+    vec_hist, vec_rew = np.array(vec_hist), np.array(vec_rew)
+    for i in (0, 3, 5):
+        single, rew = rollout(gym.make(env_id), seed + i, steps)
+        np.testing.assert_array_equal(vec_hist[:, i], single)
+        np.testing.assert_array_equal(vec_rew[:, i], rew)
+
+
+def test_thread_count_does_not_change_results() -> None:
+    results = []
+    for threads in (1, 2):
+        venv = DrivelineVectorEnv("TipIn-v0", 600, threads=threads)
+        obs, _ = venv.reset(seed=1)
+        for _ in range(30):
+            obs, r, *_ = venv.step(pass_through(venv, obs))
+        results.append((obs, r))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    np.testing.assert_array_equal(results[0][1], results[1][1])
+
+
+def test_next_step_autoreset() -> None:
+    venv = DrivelineVectorEnv("TipIn-v0", 2, episode_seconds=0.03)
+    venv.reset(seed=0)
+    for _ in range(3):
+        _, rew, term, trunc, _ = venv.step(np.zeros((2, 1)))
+    assert trunc.all() and not term.any()
+    obs, rew, term, trunc, _ = venv.step(np.ones((2, 1)))  # reset step: the action is ignored
+    assert (rew == 0).all() and not trunc.any()
+    fresh = DrivelineVectorEnv("TipIn-v0", 2, episode_seconds=0.03)
+    fresh.reset(seed=0)
+    for _ in range(3):
+        fresh.step(np.zeros((2, 1)))
+    # The new episode continues each instance's RNG stream; it starts in equilibrium.
+    assert np.all(np.abs(obs[:, 2]) < 1e-5)
+
+
+def test_same_step_autoreset_reports_final_obs() -> None:
+    venv = DrivelineVectorEnv("TipIn-v0", 3, episode_seconds=0.02, autoreset_mode="same_step")
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    venv.reset(seed=5)
+    venv.step(np.zeros((3, 1)))
+    obs, rew, term, trunc, info = venv.step(np.zeros((3, 1)))
+    assert trunc.all()
+    assert info["_final_obs"].all() and info["final_obs"].dtype == object
+    final = np.stack(info["final_obs"])
+    assert final.shape == (3, 7) and not np.array_equal(final, obs)
+    assert "accel" in info["final_info"] and info["_final_info"].all()
+    assert (rew < 0).all()
+    obs2, rew2, _, trunc2, info2 = venv.step(np.zeros((3, 1)))
+    assert not trunc2.any() and "final_obs" not in info2
+
+
+def test_disabled_autoreset_and_reset_mask() -> None:
+    venv = DrivelineVectorEnv("TipIn-v0", 2, episode_seconds=0.02, autoreset_mode=AutoresetMode.DISABLED)
+    obs0, _ = venv.reset(seed=1)
+    venv.step(np.zeros((2, 1)))
+    obs, _, _, trunc, _ = venv.step(np.zeros((2, 1)))
+    assert trunc.all()
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.step(np.zeros((2, 1)))
+    obs_m, _ = venv.reset(options={"reset_mask": np.array([True, False])})
+    np.testing.assert_array_equal(obs_m[1], obs[1])
+    assert not np.array_equal(obs_m[0], obs[0])
+    with pytest.raises(RuntimeError):
+        venv.step(np.zeros((2, 1)))
+    venv.reset(seed=[1, 2], options={"reset_mask": np.array([False, True])})
+    venv.step(np.zeros((2, 1)))
+
+
+def test_bad_inputs_raise_and_leave_the_batch_usable() -> None:
+    venv = DrivelineVectorEnv("TipIn-v0", 4)
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.step(np.zeros((4, 1)))
+    obs, _ = venv.reset(seed=2)
+    state = venv.plant_state().copy()
+    for bad, match in [
+        (np.zeros((3, 1)), "shape"),
+        (np.zeros((4, 2)), "shape"),
+        (np.array([[0.0], [np.nan], [0.0], [0.0]]), "finite"),
+        (np.array([[0.0], [0.0], [np.inf], [0.0]]), "finite"),
+        ("abc", "numbers"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            venv.step(bad)
+    with pytest.raises(ValueError, match="reset_mask"):
+        venv.reset(options={"reset_mask": [1, 0, 1, 0]})
+    with pytest.raises(ValueError, match="unknown reset option"):
+        venv.reset(options={"colour": 1})
+    with pytest.raises(ValueError, match="seed"):
+        venv.reset(seed=[1, 2])
+    with pytest.raises(ValueError, match="seed"):
+        venv.reset(seed=-1)
+    np.testing.assert_array_equal(venv.plant_state(), state)
+    venv.step(np.zeros((4, 1)))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"colour": 1}, "unknown option `colour`"),
+        ({"params": {"Ks": -1.0}}, "Ks"),
+        ({"params": {"Ks": float("nan")}}, "params"),
+        ({"lag_tau": -1}, "lag_tau"),
+        ({"randomize": {"Jeq": [2, 1]}}, "randomize"),
+        ({"noise": {"nope": 0.1}}, "noise"),
+        ({"observe": "everything"}, "observe"),
+        ({"reward_weights": {"track": -1}}, "reward_weights"),
+        ({"control_period": 0}, "control_period"),
+        ({"autoreset_mode": "sometimes"}, "autoreset_mode"),
+    ],
+)
+def test_invalid_options_name_the_option(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        DrivelineVectorEnv("TipIn-v0", 2, **kwargs)
+
+
+def test_unknown_task_and_bad_sizes() -> None:
+    with pytest.raises(gym.error.Error):
+        gym.make("driveline_env/Nope-v0")
+    with pytest.raises(ValueError, match="unknown task"):
+        DrivelineEnv("Nope-v0")
+    with pytest.raises(ValueError, match="num_envs"):
+        DrivelineVectorEnv("TipIn-v0", 0)
+    with pytest.raises(TypeError):
+        DrivelineVectorEnv("TipIn-v0", 2.5)
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        DrivelineEnv("TipIn-v0", autoreset_mode="same_step")
+
+
+def test_single_env_episode_end_and_render() -> None:
+    env = gym.make("driveline_env/TipIn-v0", render_mode="rgb_array", episode_seconds=0.05)
+    obs, _ = env.reset(seed=4)
+    for _ in range(5):
+        obs, r, term, trunc, info = env.step(np.array([0.2], dtype=np.float32))
+        assert isinstance(r, float) and not term
+    assert trunc
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 0
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.array([0.0], dtype=np.float32))
+    env.reset()
+    env.step(np.array([0.0], dtype=np.float32))
+
+
+def test_options_change_the_dynamics() -> None:
+    base = rollout(gym.make("driveline_env/TipIn-v0"), 3, 60)[0]
+    stiff = rollout(gym.make("driveline_env/TipIn-v0", params={"Ks": 20000.0}), 3, 60)[0]
+    noisy = rollout(gym.make("driveline_env/TipIn-v0", noise=1.0), 3, 60)[0]
+    assert not np.array_equal(base, stiff)
+    assert not np.array_equal(base, noisy)
+    # Noise touches only the measured channels.
+    np.testing.assert_array_equal(base[:, 4:6], noisy[:, 4:6])

@@ -1,0 +1,56 @@
+"""stable-baselines3: the native VecEnv and its conformance."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_checker import check_env
+
+import driveline_env
+from driveline_env.sb3 import DrivelineVecEnv
+
+
+@pytest.mark.parametrize("env_id", driveline_env.TASK_IDS)
+def test_sb3_check_env(env_id: str) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(gym.make(env_id).unwrapped, warn=True, skip_render_check=True)
+
+
+def test_vec_env_same_step_semantics() -> None:
+    venv = DrivelineVecEnv("driveline_env/TipIn-v0", n_envs=3, episode_seconds=0.02)
+    venv.seed(11)
+    obs = venv.reset()
+    assert obs.shape == (3, 7)
+    venv.step(np.zeros((3, 1)))
+    obs, rew, dones, infos = venv.step(np.zeros((3, 1)))
+    assert dones.all() and rew.dtype == np.float32
+    for info in infos:
+        assert info["TimeLimit.truncated"] is True
+        assert info["terminal_observation"].shape == (7,)
+        assert not np.array_equal(info["terminal_observation"], obs[0])
+    # Seeds set by seed() apply to the next reset, once.
+    venv.seed(11)
+    again = venv.reset()
+    fresh = DrivelineVecEnv("TipIn-v0", n_envs=3)
+    fresh.seed(11)
+    np.testing.assert_array_equal(again, fresh.reset())
+    assert venv.env_is_wrapped(gym.Wrapper) == [False] * 3
+    assert venv.get_attr("render_mode") == [None] * 3
+    with pytest.raises(AttributeError):
+        venv.get_attr("nope")
+    with pytest.raises(ValueError, match="shape"):
+        venv.step(np.zeros((2, 1)))
+
+
+def test_short_ppo_run_completes() -> None:
+    venv = DrivelineVecEnv("driveline_env/TipIn-v0", n_envs=16, seed=0)
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=128, n_epochs=1, seed=0, device="cpu", verbose=0)
+    model.learn(total_timesteps=2048)
+    obs = venv.reset()
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (16, 1) and np.all(np.abs(action) <= 1.0)
