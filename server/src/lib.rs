@@ -19,14 +19,25 @@ pub mod params;
 pub mod reference;
 pub mod rigid;
 pub mod rng;
+#[cfg(feature = "grpc")]
+pub mod service;
 pub mod sim;
 pub mod spring;
 pub mod steady;
 pub mod tasks;
 
+/// Generated gRPC types and client/server of `proto/driveline/v1/driveline.proto`.
+#[cfg(feature = "grpc")]
+#[allow(clippy::all, missing_docs)]
+pub mod proto {
+    tonic::include_proto!("driveline.v1");
+    /// Encoded file descriptor set of the proto, for reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/driveline_descriptor.bin"));
+}
+
 /// The types most callers need.
 pub mod prelude {
-    pub use crate::batch::{BatchEnv, EnvError, StepOut};
+    pub use crate::batch::{BatchEnv, EnvError, StepOut, Threads};
     pub use crate::error::{InputError, ParamError, SimError};
     pub use crate::input::InputProfile;
     pub use crate::integrator::{Integrator, PiecewiseExact, Rk4, Scheme};

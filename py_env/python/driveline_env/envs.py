@@ -31,7 +31,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from driveline_env.options import open_batch, task_name
+from driveline_env.options import close_batch, open_batch, task_name
 
 _AUTORESET = {
     "next_step": AutoresetMode.NEXT_STEP,
@@ -177,7 +177,7 @@ class DrivelineVectorEnv(VectorEnv):
         return self._batch.plant_state()
 
     def close_extras(self, **kwargs: Any) -> None:
-        self._batch = None  # type: ignore[assignment]
+        close_batch(self._batch)
 
 
 class DrivelineEnv(gym.Env):
@@ -249,3 +249,7 @@ class DrivelineEnv(gym.Env):
     def plant_state(self) -> np.ndarray:
         """True plant state (7,): three twists [rad], four speeds [rad/s]."""
         return self._batch.plant_state()[0]
+
+    def close(self) -> None:
+        close_batch(self._batch)
+        super().close()

@@ -56,6 +56,13 @@ def task_name(task: str) -> str:
     return task.removeprefix("driveline_env/")
 
 
+def close_batch(batch: Any) -> None:
+    """Frees a batch's remote resources (nothing to do in-process)."""
+    close = getattr(batch, "close", None)
+    if close is not None:
+        close()
+
+
 def open_batch(
     task: str,
     num_envs: int,
@@ -64,13 +71,21 @@ def open_batch(
     seed: int | None = None,
     threads: int | None = None,
     backend: str | None = None,
-) -> _core.BatchEnv:
-    """A batch of `num_envs` instances of `task` on `backend` (``None`` or ``"inprocess"``: this
-    process, no server needed)."""
-    if backend not in (None, "inprocess"):
-        raise ValueError(f"unsupported backend {backend!r}: use None or 'inprocess'")
+) -> Any:
+    """A batch of `num_envs` instances of `task` on `backend`: ``None`` or ``"inprocess"`` (this
+    process, no server needed), or ``"grpc://HOST:PORT"`` (a ``driveline serve`` server; see
+    ``driveline_env.remote``)."""
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
         raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
-    return _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)
+    if backend in (None, "inprocess"):
+        return _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)
+    if isinstance(backend, str) and backend.startswith("grpc://"):
+        from driveline_env.remote import RemoteBatch, parse_backend
+
+        address, stream = parse_backend(backend)
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        return RemoteBatch(address, task_name(task), int(num_envs), options, seed=seed, stream=stream)
+    raise ValueError(f"unsupported backend {backend!r}: use None, 'inprocess' or 'grpc://HOST:PORT'")

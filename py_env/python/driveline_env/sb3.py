@@ -18,7 +18,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from driveline_env.envs import _seeds, as_actions, spaces_from_spec
-from driveline_env.options import open_batch, task_name
+from driveline_env.options import close_batch, open_batch, task_name
 
 
 class DrivelineVecEnv(VecEnv):
@@ -90,7 +90,7 @@ class DrivelineVecEnv(VecEnv):
         return obs, reward.astype(np.float32), dones, infos
 
     def close(self) -> None:
-        self._batch = None  # type: ignore[assignment]
+        close_batch(self._batch)
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         if attr_name not in self._attrs:

@@ -113,9 +113,18 @@ pub struct BatchEnv {
     inst: Vec<Instance>,
     /// Last observation of every instance (returned for rows a masked reset leaves alone).
     last_obs: Vec<f32>,
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
     started: bool,
+}
+
+/// Where a batch runs its parallel chunks.
+#[derive(Clone, Debug)]
+pub enum Threads {
+    /// Its own pool of this many threads (1: the calling thread only).
+    Own(usize),
+    /// A pool shared with other batches (the gRPC server's).
+    Shared(Arc<rayon::ThreadPool>),
 }
 
 impl BatchEnv {
@@ -130,11 +139,12 @@ impl BatchEnv {
         threads: Option<usize>,
     ) -> Result<Self, EnvError> {
         let cfg = TaskConfig::from_json(task, options)?;
-        Self::from_config(cfg, num_envs, seed, threads)
+        let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get()));
+        Self::from_config(cfg, num_envs, seed, Threads::Own(threads))
     }
 
     /// A batch from a resolved configuration.
-    pub fn from_config(cfg: TaskConfig, n: usize, seed: Option<u64>, threads: Option<usize>) -> Result<Self, EnvError> {
+    pub fn from_config(cfg: TaskConfig, n: usize, seed: Option<u64>, threads: Threads) -> Result<Self, EnvError> {
         if n == 0 || n > MAX_ENVS {
             return Err(EnvError::NumEnvs(n));
         }
@@ -161,8 +171,14 @@ impl BatchEnv {
             head: 0,
         };
         let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
-        let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get())).max(1);
-        let pool = if threads > 1 { rayon::ThreadPoolBuilder::new().num_threads(threads).build().ok() } else { None };
+        let (pool, threads) = match threads {
+            Threads::Own(t) if t > 1 => (rayon::ThreadPoolBuilder::new().num_threads(t).build().ok().map(Arc::new), t),
+            Threads::Own(_) => (None, 1),
+            Threads::Shared(pool) => {
+                let t = pool.current_num_threads();
+                (Some(pool), t)
+            }
+        };
         let blocks = n.div_ceil(LANES);
         let dim = channels.len();
         Ok(Self {

@@ -155,6 +155,14 @@ pub fn channels(family: Family, observe: Observe) -> Vec<Channel> {
     out
 }
 
+/// Meaning of the single action channel.
+pub fn action_doc() -> String {
+    format!(
+        "engine torque command, mapped linearly from [-1, 1] onto [{}, {}] N*m; clipped",
+        TORQUE_LIMITS.0, TORQUE_LIMITS.1
+    )
+}
+
 /// The specification of a configured task as JSON: observation and action spaces (names,
 /// units, bounds, dtype), info fields, episode length and the resolved configuration. The gRPC
 /// `GetSpec` and the Python package's spaces are built from this.
@@ -179,7 +187,7 @@ pub fn spec_json(cfg: &TaskConfig) -> serde_json::Value {
             "units": ["-"],
             "low": [-1.0],
             "high": [1.0],
-            "docs": [format!("engine torque command, mapped linearly from [-1, 1] onto [{}, {}] N*m; clipped", TORQUE_LIMITS.0, TORQUE_LIMITS.1)],
+            "docs": [action_doc()],
             "torque_limits": [TORQUE_LIMITS.0, TORQUE_LIMITS.1],
         },
         "info_fields": INFO_FIELDS.iter().map(|f| f.0).collect::<Vec<_>>(),

@@ -34,6 +34,28 @@ enum Command {
     /// Reproduce the paper's Figs. 3–5 (50, 100, 400 N·m tip-ins, linear vs nonlinear): write one
     /// CSV per figure and print the first-peak / settling / RMS-jerk table.
     Paper(PaperArgs),
+    /// Serve the environments over gRPC (service driveline.v1.DrivelineEnv, with health checking
+    /// and reflection). Prints `listening on ADDR`; SIGINT/SIGTERM shut it down gracefully.
+    Serve(ServeArgs),
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// Address to listen on (loopback by default; see the README before exposing it).
+    #[arg(long, value_name = "ADDR:PORT", default_value = "127.0.0.1:50051")]
+    listen: std::net::SocketAddr,
+    /// Largest total number of environment instances over all batches.
+    #[arg(long, value_name = "N", default_value_t = 1 << 20)]
+    max_envs: usize,
+    /// Free batches unused for this many seconds.
+    #[arg(long, value_name = "S", default_value_t = 600.0)]
+    idle_timeout: f64,
+    /// Physics worker threads shared by all batches (default: all cores).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// Largest request or response message in MiB.
+    #[arg(long, value_name = "MIB", default_value_t = 64)]
+    max_message_mib: usize,
 }
 
 #[derive(Args)]
@@ -196,12 +218,37 @@ fn paper_cmd(a: &PaperArgs) -> Result<(), String> {
     Ok(())
 }
 
+fn serve_cmd(a: &ServeArgs) -> Result<(), String> {
+    if !(a.idle_timeout.is_finite() && a.idle_timeout > 0.0) {
+        return Err(format!("--idle-timeout must be a positive number of seconds, got {}", a.idle_timeout));
+    }
+    if a.max_envs == 0 || a.max_message_mib == 0 || a.threads == Some(0) {
+        return Err("--max-envs, --max-message-mib and --threads must be at least 1".into());
+    }
+    let defaults = driveline::service::ServeOptions::default();
+    let opts = driveline::service::ServeOptions {
+        listen: a.listen,
+        max_envs: a.max_envs,
+        idle_timeout: std::time::Duration::from_secs_f64(a.idle_timeout),
+        threads: a.threads.unwrap_or(defaults.threads),
+        max_message_bytes: a.max_message_mib << 20,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the runtime: {e}"))?;
+    runtime
+        .block_on(driveline::service::serve(opts, driveline::service::shutdown_signal()))
+        .map_err(|e| format!("serve {}: {e}", a.listen))
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Simulate(a) => simulate_cmd(a),
         Command::Params(a) => a.resolve().map(|p| print!("{}", p.to_toml())),
         Command::Paper(a) => paper_cmd(a),
+        Command::Serve(a) => serve_cmd(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

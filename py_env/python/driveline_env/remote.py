@@ -1,0 +1,285 @@
+"""The gRPC backend: a batch held by a ``driveline serve`` process, with the interface of the
+in-process ``_core.BatchEnv`` so that every environment class works on either (extra ``[grpc]``).
+
+``backend="grpc://HOST:PORT"`` steps over the ``StepStream`` RPC (one persistent stream, lowest
+latency); ``grpc://HOST:PORT?stream=0`` uses one unary ``Step`` call per step. Either gives
+bit-identical observations, rewards and flags to the in-process backend for the same task, options
+and seeds. Status codes become the exceptions the in-process backend raises: INVALID_ARGUMENT →
+``ValueError``, FAILED_PRECONDITION → ``RuntimeError``, NOT_FOUND → ``LookupError``,
+RESOURCE_EXHAUSTED → ``ResourceExhaustedError``, UNAVAILABLE / DEADLINE_EXCEEDED → ``ConnectionError``.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+from collections.abc import Iterator, Mapping
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+import numpy as np
+
+try:
+    import grpc
+
+    from driveline_env._proto import driveline_pb2 as pb
+    from driveline_env._proto import driveline_pb2_grpc as pb_grpc
+except ImportError as e:  # pragma: no cover - depends on the installed extras
+    raise ImportError('the gRPC backend needs grpcio and protobuf: pip install "driveline_env[grpc]"') from e
+
+from driveline_env.options import OPTION_NAMES, _plain
+
+_AUTORESET = {
+    "next_step": pb.AUTORESET_MODE_NEXT_STEP,
+    "same_step": pb.AUTORESET_MODE_SAME_STEP,
+    "disabled": pb.AUTORESET_MODE_DISABLED,
+}
+_AUTORESET_NAME = {v: k for k, v in _AUTORESET.items()}
+_OBSERVE = {"default": pb.OBSERVE_DEFAULT, "full": pb.OBSERVE_FULL}
+_OBSERVE_NAME = {v: k for k, v in _OBSERVE.items()}
+
+
+class ResourceExhaustedError(RuntimeError):
+    """The server's env limit or message-size limit would be exceeded."""
+
+
+def _error(e: grpc.RpcError) -> Exception:
+    code, details = e.code(), e.details() or str(e)
+    if code in (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.OUT_OF_RANGE):
+        return ValueError(details)
+    if code == grpc.StatusCode.FAILED_PRECONDITION:
+        return RuntimeError(details)
+    if code == grpc.StatusCode.NOT_FOUND:
+        return LookupError(details)
+    if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
+        return ResourceExhaustedError(details)
+    if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED, grpc.StatusCode.CANCELLED):
+        return ConnectionError(f"driveline server: {code.name}: {details}")
+    return RuntimeError(f"driveline server: {code.name}: {details}")
+
+
+def config_proto(options: Mapping[str, Any]) -> pb.BatchConfig:
+    """Keyword options as a ``BatchConfig``; values are validated by the server."""
+    cfg = pb.BatchConfig()
+    for key, value in options.items():
+        if value is None:
+            continue
+        if key not in OPTION_NAMES:
+            raise ValueError(f"unknown option `{key}` (known: {', '.join(OPTION_NAMES)})")
+        value = _plain(value)
+        try:
+            if key == "params":
+                cfg.params.update({str(k): float(v) for k, v in value.items()})
+            elif key == "randomize":
+                cfg.randomize.SetInParent()
+                for name, (lo, hi) in value.items():
+                    cfg.randomize.factors[name].low = float(lo)
+                    cfg.randomize.factors[name].high = float(hi)
+            elif key == "noise":
+                if isinstance(value, Mapping):
+                    cfg.noise.std.std.update({str(k): float(v) for k, v in value.items()})
+                    cfg.noise.std.SetInParent()
+                else:
+                    cfg.noise.scale = float(value)
+            elif key == "reward_weights":
+                cfg.reward_weights.SetInParent()
+                for name, w in value.items():
+                    if name not in ("track", "jerk", "torque_rate"):
+                        raise ValueError(f"unknown weight `{name}` (known: track, jerk, torque_rate)")
+                    setattr(cfg.reward_weights, name, float(w))
+            elif key == "observe":
+                if value not in _OBSERVE:
+                    raise ValueError(f'must be "default" or "full", got {value!r}')
+                cfg.observe = _OBSERVE[value]
+            elif key == "autoreset_mode":
+                mode = str(value).lower().replace("_", "")
+                named = {k.replace("_", ""): v for k, v in _AUTORESET.items()}
+                if mode not in named:
+                    raise ValueError(f'must be "next_step", "same_step" or "disabled", got {value!r}')
+                cfg.autoreset_mode = named[mode]
+            elif key == "delay_steps":
+                if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 100:
+                    raise ValueError(f"must be an integer in 0..=100, got {value!r}")
+                cfg.delay_steps = value
+            else:
+                setattr(cfg, key, float(value))
+        except (TypeError, ValueError, AttributeError) as e:
+            raise ValueError(f"option `{key}`: {e}") from None
+    return cfg
+
+
+def config_dict(cfg: pb.BatchConfig) -> dict[str, Any]:
+    """A resolved ``BatchConfig`` in the form of the in-process ``BatchEnv.config``."""
+    return {
+        "params": dict(sorted(cfg.params.items())),
+        "randomize": {k: [v.low, v.high] for k, v in sorted(cfg.randomize.factors.items())},
+        "noise": dict(cfg.noise.std.std),
+        "delay_steps": cfg.delay_steps,
+        "lag_tau": cfg.lag_tau,
+        "control_period": cfg.control_period,
+        "episode_seconds": cfg.episode_seconds,
+        "reward_weights": {
+            "track": cfg.reward_weights.track,
+            "jerk": cfg.reward_weights.jerk,
+            "torque_rate": cfg.reward_weights.torque_rate,
+        },
+        "observe": _OBSERVE_NAME.get(cfg.observe, "default"),
+        "autoreset_mode": _AUTORESET_NAME.get(cfg.autoreset_mode, "next_step"),
+        "substep": cfg.substep,
+    }
+
+
+def _space(s: pb.SpaceSpec) -> dict[str, Any]:
+    return {
+        "shape": list(s.shape),
+        "dtype": s.dtype,
+        "names": [c.name for c in s.channels],
+        "units": [c.unit for c in s.channels],
+        "low": [c.low for c in s.channels],
+        "high": [c.high for c in s.channels],
+        "docs": [c.doc for c in s.channels],
+    }
+
+
+def spec_dict(spec: pb.EnvSpec) -> dict[str, Any]:
+    """An ``EnvSpec`` in the form of the in-process ``BatchEnv.spec`` JSON."""
+    action = _space(spec.action)
+    action["torque_limits"] = [spec.action_mapping.torque_min, spec.action_mapping.torque_max]
+    return {
+        "task": spec.task,
+        "tasks": list(spec.tasks),
+        "observation": _space(spec.observation),
+        "action": action,
+        "info_fields": list(spec.info_fields),
+        "info_docs": list(spec.info_docs),
+        "episode_steps": spec.episode_steps,
+        "control_period": spec.control_period,
+        "config": config_dict(spec.config),
+    }
+
+
+def _array(t: pb.Tensor | pb.DoubleTensor, dtype: type) -> np.ndarray:
+    return np.asarray(t.data, dtype=dtype).reshape(tuple(t.shape))
+
+
+def parse_backend(backend: str) -> tuple[str, bool]:
+    """``grpc://HOST:PORT[?stream=0|1]`` → (address, stream)."""
+    url = urlsplit(backend)
+    if url.scheme != "grpc" or not url.netloc:
+        raise ValueError(f"backend must look like grpc://HOST:PORT, got {backend!r}")
+    stream = parse_qs(url.query).get("stream", ["1"])[0]
+    if stream not in ("0", "1"):
+        raise ValueError(f"backend {backend!r}: stream must be 0 or 1")
+    return url.netloc, stream == "1"
+
+
+class RemoteBatch:
+    """A batch on a ``driveline serve`` server, with the ``_core.BatchEnv`` interface."""
+
+    def __init__(
+        self,
+        address: str,
+        task: str,
+        num_envs: int,
+        options: Mapping[str, Any],
+        *,
+        seed: int | None = None,
+        stream: bool = True,
+        timeout: float = 30.0,
+    ) -> None:
+        self.address = address
+        self.timeout = timeout
+        self._channel = grpc.insecure_channel(
+            address,
+            options=[("grpc.max_receive_message_length", 64 << 20), ("grpc.max_send_message_length", 64 << 20)],
+        )
+        self._stub = pb_grpc.DrivelineEnvStub(self._channel)
+        request = pb.CreateBatchRequest(task=task, num_envs=int(num_envs), config=config_proto(options))
+        if seed is not None:
+            request.seed = int(seed)
+        resp = self._call(self._stub.CreateBatch, request)
+        self.batch_id: str = resp.batch_id
+        self._spec = spec_dict(resp.spec)
+        self.spec = json.dumps(self._spec)
+        self.config = json.dumps(self._spec["config"])
+        self.task: str = resp.spec.task
+        self.num_envs = int(num_envs)
+        self.obs_dim = len(self._spec["observation"]["names"])
+        self.threads = None
+        self._stream = stream
+        self._requests: queue.Queue[pb.StepStreamRequest | None] | None = None
+        self._responses: Iterator[pb.StepStreamResponse] | None = None
+        self._lock = threading.Lock()
+
+    def _call(self, method: Any, request: Any) -> Any:
+        try:
+            return method(request, timeout=self.timeout)
+        except grpc.RpcError as e:
+            raise _error(e) from None
+
+    def reset(self, seeds: np.ndarray | None = None, mask: np.ndarray | None = None) -> np.ndarray:
+        req = pb.ResetRequest(batch_id=self.batch_id)
+        if seeds is not None:
+            req.seeds.extend(int(s) for s in seeds)
+        if mask is not None:
+            req.reset_mask.extend(bool(m) for m in mask)
+        return _array(self._call(self._stub.Reset, req).observations, np.float32)
+
+    def step(self, actions: np.ndarray) -> tuple:
+        req = pb.StepRequest(batch_id=self.batch_id, actions=pb.Tensor(shape=[len(actions), 1], data=actions))
+        with self._lock:
+            resp = self._stream_step(req) if self._stream else self._call(self._stub.Step, req)
+        finals = None
+        if resp.HasField("final_observations"):
+            finals = (_array(resp.final_observations, np.float32), np.asarray(resp.final_mask, dtype=bool))
+        return (
+            _array(resp.observations, np.float32),
+            np.asarray(resp.rewards, dtype=np.float64),
+            np.asarray(resp.terminated, dtype=bool),
+            np.asarray(resp.truncated, dtype=bool),
+            _array(resp.info, np.float64),
+            finals,
+        )
+
+    def _stream_step(self, req: pb.StepRequest) -> pb.StepResponse:
+        if self._responses is None:
+            self._requests = queue.Queue()
+            self._responses = self._stub.StepStream(iter(self._requests.get, None))
+        assert self._requests is not None
+        self._requests.put(pb.StepStreamRequest(step=req))
+        try:
+            return next(self._responses).step
+        except grpc.RpcError as e:
+            # The server ends a stream on an error; the next step opens a new one.
+            self._end_stream()
+            raise _error(e) from None
+        except StopIteration:
+            self._end_stream()
+            raise ConnectionError("driveline server closed the step stream") from None
+
+    def _end_stream(self) -> None:
+        if self._requests is not None:
+            self._requests.put(None)
+        self._requests, self._responses = None, None
+
+    def plant_state(self) -> np.ndarray:
+        raise RuntimeError("plant_state is not served over gRPC: create the env with observe='full'")
+
+    def close(self) -> None:
+        """Frees the batch on the server and closes the connection (idempotent)."""
+        if self._channel is None:
+            return
+        self._end_stream()
+        try:
+            self._stub.CloseBatch(pb.CloseBatchRequest(batch_id=self.batch_id), timeout=self.timeout)
+        except grpc.RpcError:
+            pass  # already gone (expired, or the server stopped)
+        self._channel.close()
+        self._channel = None  # type: ignore[assignment]
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - never raise from a finaliser
+            pass

@@ -1,0 +1,194 @@
+//! Conversions between the wire types (`proto`) and the library's: options become the same JSON
+//! object the Python package sends, so one parser validates both.
+
+use serde_json::{Map, Value, json};
+use tonic::Status;
+
+use crate::input::InputProfile;
+use crate::proto as pb;
+use crate::tasks::{Observe, TaskConfig, channels};
+
+/// A proto `BatchConfig` as the JSON options `TaskConfig::from_json` reads.
+pub fn config_to_json(c: Option<&pb::BatchConfig>) -> Value {
+    let Some(c) = c else { return Value::Null };
+    let mut m = Map::new();
+    if !c.params.is_empty() {
+        m.insert("params".into(), json!(c.params));
+    }
+    if let Some(r) = &c.randomize {
+        let f: Map<String, Value> = r.factors.iter().map(|(k, v)| (k.clone(), json!([v.low, v.high]))).collect();
+        m.insert("randomize".into(), Value::Object(f));
+    }
+    if let Some(n) = &c.noise {
+        match &n.kind {
+            Some(pb::noise::Kind::Scale(s)) => {
+                m.insert("noise".into(), json!(s));
+            }
+            Some(pb::noise::Kind::Std(s)) => {
+                m.insert("noise".into(), json!(s.std));
+            }
+            None => {}
+        }
+    }
+    let mut put = |k: &str, v: Option<Value>| {
+        if let Some(v) = v {
+            m.insert(k.into(), v);
+        }
+    };
+    put("delay_steps", c.delay_steps.map(Value::from));
+    put("lag_tau", c.lag_tau.map(Value::from));
+    put("control_period", c.control_period.map(Value::from));
+    put("episode_seconds", c.episode_seconds.map(Value::from));
+    put("substep", c.substep.map(Value::from));
+    if let Some(w) = &c.reward_weights {
+        let mut wm = Map::new();
+        for (k, v) in [("track", w.track), ("jerk", w.jerk), ("torque_rate", w.torque_rate)] {
+            if let Some(v) = v {
+                wm.insert(k.into(), Value::from(v));
+            }
+        }
+        put("reward_weights", Some(Value::Object(wm)));
+    }
+    put(
+        "observe",
+        match pb::Observe::try_from(c.observe) {
+            Ok(pb::Observe::Full) => Some("full".into()),
+            Ok(pb::Observe::Default) => Some("default".into()),
+            _ => None,
+        },
+    );
+    put(
+        "autoreset_mode",
+        match pb::AutoresetMode::try_from(c.autoreset_mode) {
+            Ok(pb::AutoresetMode::NextStep) => Some("next_step".into()),
+            Ok(pb::AutoresetMode::SameStep) => Some("same_step".into()),
+            Ok(pb::AutoresetMode::Disabled) => Some("disabled".into()),
+            _ => None,
+        },
+    );
+    Value::Object(m)
+}
+
+/// A resolved configuration on the wire.
+pub fn config_to_proto(cfg: &TaskConfig) -> pb::BatchConfig {
+    let chans = channels(cfg.task.family, cfg.observe);
+    pb::BatchConfig {
+        params: crate::params::PARAM_SPECS
+            .iter()
+            .map(|s| (s.name.to_owned(), cfg.params.get(s.name).unwrap_or(f64::NAN)))
+            .collect(),
+        randomize: Some(pb::Randomize {
+            factors: cfg
+                .randomize
+                .iter()
+                .map(|(n, lo, hi)| ((*n).to_owned(), pb::FactorRange { low: *lo, high: *hi }))
+                .collect(),
+        }),
+        noise: Some(pb::Noise {
+            kind: Some(pb::noise::Kind::Std(pb::NoiseStd {
+                std: chans.iter().zip(&cfg.noise).map(|(c, s)| (c.name.to_owned(), *s)).collect(),
+            })),
+        }),
+        delay_steps: Some(cfg.delay_steps as u32),
+        lag_tau: Some(cfg.lag_tau),
+        control_period: Some(cfg.control_period),
+        episode_seconds: Some(cfg.episode_seconds),
+        reward_weights: Some(pb::RewardWeights {
+            track: Some(cfg.reward_weights.track),
+            jerk: Some(cfg.reward_weights.jerk),
+            torque_rate: Some(cfg.reward_weights.torque_rate),
+        }),
+        observe: match cfg.observe {
+            Observe::Default => pb::Observe::Default as i32,
+            Observe::Full => pb::Observe::Full as i32,
+        },
+        autoreset_mode: match cfg.autoreset_mode {
+            crate::tasks::AutoresetMode::NextStep => pb::AutoresetMode::NextStep as i32,
+            crate::tasks::AutoresetMode::SameStep => pb::AutoresetMode::SameStep as i32,
+            crate::tasks::AutoresetMode::Disabled => pb::AutoresetMode::Disabled as i32,
+        },
+        substep: Some(cfg.substep),
+    }
+}
+
+/// The specification of a configured task on the wire.
+pub fn spec_to_proto(cfg: &TaskConfig) -> pb::EnvSpec {
+    let chans = channels(cfg.task.family, cfg.observe);
+    let (lo, hi) = crate::tasks::TORQUE_LIMITS;
+    pb::EnvSpec {
+        task: cfg.task.name().to_owned(),
+        observation: Some(pb::SpaceSpec {
+            shape: vec![chans.len() as u32],
+            dtype: "float32".into(),
+            channels: chans
+                .iter()
+                .map(|c| pb::ChannelSpec {
+                    name: c.name.into(),
+                    unit: c.unit.into(),
+                    low: c.low,
+                    high: c.high,
+                    doc: c.doc.into(),
+                })
+                .collect(),
+        }),
+        action: Some(pb::SpaceSpec {
+            shape: vec![1],
+            dtype: "float32".into(),
+            channels: vec![pb::ChannelSpec {
+                name: "torque_command".into(),
+                unit: "-".into(),
+                low: -1.0,
+                high: 1.0,
+                doc: crate::tasks::action_doc(),
+            }],
+        }),
+        action_mapping: Some(pb::ActionMapping { torque_min: lo, torque_max: hi }),
+        config: Some(config_to_proto(cfg)),
+        info_fields: crate::tasks::INFO_FIELDS.iter().map(|f| f.0.into()).collect(),
+        info_docs: crate::tasks::INFO_FIELDS.iter().map(|f| f.1.into()).collect(),
+        episode_steps: cfg.episode_steps() as u32,
+        control_period: cfg.control_period,
+        tasks: crate::tasks::TASK_NAMES.iter().map(|t| (*t).into()).collect(),
+    }
+}
+
+/// The input profile of a Simulate request.
+pub fn input_from_proto(input: Option<&pb::simulate_request::Input>) -> Result<InputProfile, Status> {
+    let profile = match input {
+        None => return Err(Status::invalid_argument("input: set `step` or `table`")),
+        Some(pb::simulate_request::Input::Step(s)) => match (s.zeta, s.omega_n, s.ramp_seconds) {
+            (Some(zeta), Some(omega_n), None) => {
+                InputProfile::Filtered { from: s.from, to: s.to, onset: s.onset, zeta, omega_n }
+            }
+            (None, None, Some(duration)) => InputProfile::Ramp { from: s.from, to: s.to, onset: s.onset, duration },
+            (None, None, None) => InputProfile::Step { from: s.from, to: s.to, onset: s.onset },
+            _ => {
+                return Err(Status::invalid_argument(
+                    "step: give both zeta and omega_n (filter), or ramp_seconds, or neither",
+                ));
+            }
+        },
+        Some(pb::simulate_request::Input::Table(t)) => {
+            if t.t.len() != t.te.len() {
+                return Err(Status::invalid_argument(format!(
+                    "table: t has {} values but te has {}",
+                    t.t.len(),
+                    t.te.len()
+                )));
+            }
+            InputProfile::Table(t.t.iter().copied().zip(t.te.iter().copied()).collect())
+        }
+    };
+    profile.validate().map_err(|e| Status::invalid_argument(e.to_string()))?;
+    Ok(profile)
+}
+
+/// A row-major float32 tensor.
+pub fn tensor(data: Vec<f32>, rows: usize, cols: usize) -> pb::Tensor {
+    pb::Tensor { shape: vec![rows as u32, cols as u32], data }
+}
+
+/// A row-major float64 tensor.
+pub fn double_tensor(data: Vec<f64>, rows: usize, cols: usize) -> pb::DoubleTensor {
+    pb::DoubleTensor { shape: vec![rows as u32, cols as u32], data }
+}

@@ -1,0 +1,241 @@
+//! The gRPC service `driveline.v1.DrivelineEnv`: thin handlers over the batch engine.
+//!
+//! Each handler validates, converts (`convert`), calls the library and converts back; errors map
+//! to status codes in `status`. Batches live in the `registry`; stepping runs on the blocking
+//! pool (and the physics on the shared rayon pool), never on the async runtime's threads, so a
+//! large batch does not stall other clients.
+
+mod convert;
+mod registry;
+mod server;
+mod status;
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status, Streaming};
+
+use self::convert::{config_to_json, double_tensor, input_from_proto, spec_to_proto, tensor};
+pub use self::registry::Registry;
+pub use self::server::{ServeOptions, serve, serve_on, shutdown_signal};
+use self::status::{config_status, env_status, sim_status};
+use crate::batch::{INFO_LEN, StepOut};
+use crate::proto as pb;
+use crate::proto::driveline_env_server::DrivelineEnv;
+use crate::tasks::{AutoresetMode, TaskConfig};
+
+/// The service: shared state only.
+#[derive(Clone)]
+pub struct DrivelineService {
+    registry: Arc<Registry>,
+}
+
+impl DrivelineService {
+    pub fn new(registry: Arc<Registry>) -> Self {
+        Self { registry }
+    }
+
+    pub fn registry(&self) -> &Arc<Registry> {
+        &self.registry
+    }
+}
+
+/// Runs `f` on the blocking pool.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, Status> + Send + 'static) -> Result<T, Status> {
+    tokio::task::spawn_blocking(f).await.map_err(|e| Status::internal(format!("worker failed: {e}")))?
+}
+
+/// One step of a batch (shared by `Step` and `StepStream`).
+fn step_batch(registry: &Registry, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
+    let entry = registry.get(&req.batch_id)?;
+    let actions = req.actions.ok_or_else(|| Status::invalid_argument("actions: missing"))?;
+    let n = entry.num_envs;
+    let shape_ok = matches!(actions.shape.as_slice(), [r] if *r as usize == n)
+        || matches!(actions.shape.as_slice(), [r, 1] if *r as usize == n)
+        || actions.shape.is_empty();
+    if !shape_ok {
+        return Err(Status::invalid_argument(format!(
+            "actions: shape {:?} does not match num_envs {n} (expected [{n}, 1] or [{n}])",
+            actions.shape
+        )));
+    }
+    let mut env = entry.lock();
+    let d = env.obs_dim();
+    let same_step = env.config().autoreset_mode == AutoresetMode::SameStep;
+    let mut obs = vec![0.0f32; n * d];
+    let mut rewards = vec![0.0f64; n];
+    let mut terminated = vec![false; n];
+    let mut truncated = vec![false; n];
+    let mut info = vec![0.0f64; n * INFO_LEN];
+    let (mut final_obs, mut final_mask) =
+        if same_step { (vec![0.0f32; n * d], vec![false; n]) } else { (vec![], vec![]) };
+    env.step(
+        &actions.data,
+        StepOut {
+            obs: &mut obs,
+            reward: &mut rewards,
+            terminated: &mut terminated,
+            truncated: &mut truncated,
+            info: &mut info,
+            final_obs: same_step.then_some((&mut final_obs[..], &mut final_mask[..])),
+        },
+    )
+    .map_err(env_status)?;
+    Ok(pb::StepResponse {
+        observations: Some(tensor(obs, n, d)),
+        rewards,
+        terminated,
+        truncated,
+        info: Some(double_tensor(info, n, INFO_LEN)),
+        final_observations: same_step.then(|| tensor(final_obs, n, d)),
+        final_mask,
+    })
+}
+
+type StepStreamOut = Pin<Box<dyn Stream<Item = Result<pb::StepStreamResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl DrivelineEnv for DrivelineService {
+    async fn get_spec(&self, req: Request<pb::GetSpecRequest>) -> Result<Response<pb::GetSpecResponse>, Status> {
+        let req = req.into_inner();
+        let cfg = TaskConfig::from_json(&req.task, &config_to_json(req.config.as_ref())).map_err(config_status)?;
+        Ok(Response::new(pb::GetSpecResponse { spec: Some(spec_to_proto(&cfg)) }))
+    }
+
+    async fn create_batch(
+        &self,
+        req: Request<pb::CreateBatchRequest>,
+    ) -> Result<Response<pb::CreateBatchResponse>, Status> {
+        let req = req.into_inner();
+        let cfg = TaskConfig::from_json(&req.task, &config_to_json(req.config.as_ref())).map_err(config_status)?;
+        let spec = spec_to_proto(&cfg);
+        let registry = self.registry.clone();
+        let entry = blocking(move || registry.create(cfg, req.num_envs as usize, req.seed)).await?;
+        Ok(Response::new(pb::CreateBatchResponse { batch_id: entry.id.clone(), spec: Some(spec) }))
+    }
+
+    async fn reset(&self, req: Request<pb::ResetRequest>) -> Result<Response<pb::ResetResponse>, Status> {
+        let req = req.into_inner();
+        let entry = self.registry.get(&req.batch_id)?;
+        let obs = blocking(move || {
+            let mut env = entry.lock();
+            let (n, d) = (env.num_envs(), env.obs_dim());
+            let seeds = (!req.seeds.is_empty()).then_some(req.seeds.as_slice());
+            let mask = (!req.reset_mask.is_empty()).then_some(req.reset_mask.as_slice());
+            let mut obs = vec![0.0f32; n * d];
+            env.reset(seeds, mask, &mut obs).map_err(env_status)?;
+            Ok(tensor(obs, n, d))
+        })
+        .await?;
+        Ok(Response::new(pb::ResetResponse { observations: Some(obs) }))
+    }
+
+    async fn step(&self, req: Request<pb::StepRequest>) -> Result<Response<pb::StepResponse>, Status> {
+        let registry = self.registry.clone();
+        let req = req.into_inner();
+        Ok(Response::new(blocking(move || step_batch(&registry, req)).await?))
+    }
+
+    type StepStreamStream = StepStreamOut;
+
+    async fn step_stream(
+        &self,
+        req: Request<Streaming<pb::StepStreamRequest>>,
+    ) -> Result<Response<Self::StepStreamStream>, Status> {
+        let mut inbound = req.into_inner();
+        let registry = self.registry.clone();
+        let out = async_stream(move |tx| async move {
+            while let Some(msg) = inbound.next().await {
+                let result = match msg {
+                    Ok(m) => match m.step {
+                        Some(step) => {
+                            let registry = registry.clone();
+                            blocking(move || step_batch(&registry, step)).await
+                        }
+                        None => Err(Status::invalid_argument("step: missing")),
+                    },
+                    Err(status) => Err(status),
+                };
+                let failed = result.is_err();
+                if tx.send(result.map(|s| pb::StepStreamResponse { step: Some(s) })).await.is_err() || failed {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(out))
+    }
+
+    async fn close_batch(
+        &self,
+        req: Request<pb::CloseBatchRequest>,
+    ) -> Result<Response<pb::CloseBatchResponse>, Status> {
+        self.registry.close(&req.into_inner().batch_id)?;
+        Ok(Response::new(pb::CloseBatchResponse {}))
+    }
+
+    async fn list_batches(
+        &self,
+        _req: Request<pb::ListBatchesRequest>,
+    ) -> Result<Response<pb::ListBatchesResponse>, Status> {
+        let batches: Vec<pb::BatchSummary> = self
+            .registry
+            .list()
+            .iter()
+            .map(|e| pb::BatchSummary {
+                batch_id: e.id.clone(),
+                task: e.task.into(),
+                num_envs: e.num_envs as u32,
+                idle_seconds: e.idle().as_secs_f64(),
+            })
+            .collect();
+        let total = batches.iter().map(|b| u64::from(b.num_envs)).sum();
+        Ok(Response::new(pb::ListBatchesResponse {
+            batches,
+            total_envs: total,
+            max_envs: self.registry.max_envs as u64,
+        }))
+    }
+
+    async fn simulate(&self, req: Request<pb::SimulateRequest>) -> Result<Response<pb::SimulateResponse>, Status> {
+        let req = req.into_inner();
+        let input = input_from_proto(req.input.as_ref())?;
+        let mut params = crate::params::DrivelineParams::default();
+        for (name, v) in &req.params {
+            params.set(name, *v).map_err(|e| Status::invalid_argument(format!("params: {e}")))?;
+        }
+        let cfg = crate::sim::SimConfig {
+            params,
+            kind: if req.linear { crate::model::ModelKind::Linear } else { crate::model::ModelKind::Nonlinear },
+            duration: if req.duration == 0.0 { 5.0 } else { req.duration },
+            rate: if req.rate == 0.0 { 1000.0 } else { req.rate },
+            ..Default::default()
+        };
+        if cfg.duration * cfg.rate > 10_000_000.0 {
+            return Err(Status::resource_exhausted("duration × rate: at most 10 million samples per Simulate call"));
+        }
+        let traj = blocking(move || crate::sim::simulate(&cfg, &input).map_err(sim_status)).await?;
+        let cols = crate::sim::COLUMNS;
+        let rows = traj.len();
+        let mut data = Vec::with_capacity(rows * cols.len());
+        for i in 0..rows {
+            data.extend_from_slice(traj.row(i));
+        }
+        Ok(Response::new(pb::SimulateResponse {
+            columns: cols.iter().map(|c| c.0.into()).collect(),
+            units: cols.iter().map(|c| c.1.into()).collect(),
+            data: Some(double_tensor(data, rows, cols.len())),
+        }))
+    }
+}
+
+/// A response stream fed by a task through a bounded channel.
+fn async_stream<F, Fut>(f: F) -> StepStreamOut
+where
+    F: FnOnce(tokio::sync::mpsc::Sender<Result<pb::StepStreamResponse, Status>>) -> Fut,
+    Fut: std::future::Future<Output = ()> + Send + 'static,
+{
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tokio::spawn(f(tx));
+    Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))
+}

@@ -1,0 +1,124 @@
+//! `driveline serve`: the tonic server with health checking, reflection (v1 and v1alpha), idle
+//! expiry and graceful shutdown.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio_stream::wrappers::TcpListenerStream;
+
+use super::{DrivelineService, Registry};
+use crate::proto::driveline_env_server::DrivelineEnvServer;
+
+/// Server settings (the flags of `driveline serve`).
+#[derive(Clone, Debug)]
+pub struct ServeOptions {
+    /// Address to bind (default 127.0.0.1:50051: loopback only).
+    pub listen: SocketAddr,
+    /// Largest total number of instances over all batches.
+    pub max_envs: usize,
+    /// Batches unused for this long are freed.
+    pub idle_timeout: Duration,
+    /// Physics worker threads shared by all batches.
+    pub threads: usize,
+    /// Largest request or response message [bytes].
+    pub max_message_bytes: usize,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        Self {
+            listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            max_envs: 1 << 20,
+            idle_timeout: Duration::from_secs(600),
+            threads: std::thread::available_parallelism().map_or(1, |p| p.get()),
+            max_message_bytes: 64 << 20,
+        }
+    }
+}
+
+/// Binds, prints `listening on ADDR` (the actual port when 0 was asked for), and serves until
+/// `shutdown` resolves; in-flight calls are drained before returning.
+pub async fn serve(
+    opts: ServeOptions,
+    shutdown: impl std::future::Future<Output = ()> + Send,
+) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let listener = tokio::net::TcpListener::bind(opts.listen).await?;
+    serve_on(listener, opts, shutdown).await
+}
+
+/// As [`serve`], on a listener the caller has bound (tests bind port 0 and read the address).
+pub async fn serve_on(
+    listener: tokio::net::TcpListener,
+    opts: ServeOptions,
+    shutdown: impl std::future::Future<Output = ()> + Send,
+) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let local = listener.local_addr()?;
+    let registry = Arc::new(Registry::new(opts.max_envs, opts.idle_timeout, opts.threads));
+    let service = DrivelineService::new(registry.clone());
+
+    let (health_reporter, health) = tonic_health::server::health_reporter();
+    health_reporter.set_serving::<DrivelineEnvServer<DrivelineService>>().await;
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(crate::proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(crate::proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
+
+    // Free idle batches in the background.
+    let reaper = {
+        let registry = registry.clone();
+        let every = (opts.idle_timeout / 4).clamp(Duration::from_millis(50), Duration::from_secs(5));
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(every);
+            loop {
+                tick.tick().await;
+                registry.expire();
+            }
+        })
+    };
+
+    let svc = DrivelineEnvServer::new(service)
+        .max_decoding_message_size(opts.max_message_bytes)
+        .max_encoding_message_size(opts.max_message_bytes);
+    println!("driveline serve: listening on {local}");
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    let result = tonic::transport::Server::builder()
+        .tcp_nodelay(true)
+        .add_service(health)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(svc)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await;
+    reaper.abort();
+    result?;
+    Ok(())
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(s) => s,
+            Err(_) => {
+                let _ = ctrl_c.await;
+                return;
+            }
+        };
+        tokio::select! {
+            _ = ctrl_c => {},
+            _ = term.recv() => {},
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = ctrl_c.await;
+    }
+}

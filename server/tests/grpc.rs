@@ -1,0 +1,379 @@
+//! The gRPC service on a real port (127.0.0.1, chosen by the OS): parity with the in-process
+//! engine, status codes, concurrent clients, health and reflection.
+
+#![cfg(feature = "grpc")]
+
+use std::time::Duration;
+
+use driveline::batch::{BatchEnv, INFO_LEN, StepOut};
+use driveline::proto as pb;
+use driveline::proto::driveline_env_client::DrivelineEnvClient;
+use driveline::service::{ServeOptions, serve_on};
+use serde_json::json;
+use tokio_stream::StreamExt;
+use tonic::Code;
+use tonic::transport::Channel;
+
+/// Starts a server on a free port; returns its address.
+async fn start(opts: ServeOptions) -> String {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(async move { serve_on(listener, opts, std::future::pending()).await.unwrap() });
+    format!("http://{addr}")
+}
+
+async fn client(addr: &str) -> DrivelineEnvClient<Channel> {
+    for _ in 0..50 {
+        if let Ok(c) = DrivelineEnvClient::connect(addr.to_owned()).await {
+            return c;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("server at {addr} did not come up");
+}
+
+fn same_step_config(episode_seconds: f64) -> pb::BatchConfig {
+    pb::BatchConfig {
+        episode_seconds: Some(episode_seconds),
+        autoreset_mode: pb::AutoresetMode::SameStep as i32,
+        ..Default::default()
+    }
+}
+
+/// Deterministic pseudo-random actions for step k of instance i.
+fn action(k: usize, i: usize) -> f32 {
+    (((k * 31 + i * 17) % 41) as f32 / 20.0) - 1.0
+}
+
+struct Local {
+    env: BatchEnv,
+    obs: Vec<f32>,
+    reward: Vec<f64>,
+    term: Vec<bool>,
+    trunc: Vec<bool>,
+    info: Vec<f64>,
+    final_obs: Vec<f32>,
+    final_mask: Vec<bool>,
+}
+
+impl Local {
+    fn new(task: &str, n: usize, seed: u64, options: serde_json::Value) -> Self {
+        let env = BatchEnv::new(task, n, Some(seed), &options, Some(1)).unwrap();
+        let d = env.obs_dim();
+        Self {
+            env,
+            obs: vec![0.0; n * d],
+            reward: vec![0.0; n],
+            term: vec![false; n],
+            trunc: vec![false; n],
+            info: vec![0.0; n * INFO_LEN],
+            final_obs: vec![0.0; n * d],
+            final_mask: vec![false; n],
+        }
+    }
+
+    fn step(&mut self, actions: &[f32]) {
+        let same = self.env.config().autoreset_mode == driveline::tasks::AutoresetMode::SameStep;
+        self.env
+            .step(
+                actions,
+                StepOut {
+                    obs: &mut self.obs,
+                    reward: &mut self.reward,
+                    terminated: &mut self.term,
+                    truncated: &mut self.trunc,
+                    info: &mut self.info,
+                    final_obs: same.then_some((&mut self.final_obs[..], &mut self.final_mask[..])),
+                },
+            )
+            .unwrap();
+    }
+}
+
+fn assert_same(local: &Local, r: &pb::StepResponse, what: &str) {
+    assert_eq!(r.observations.as_ref().unwrap().data, local.obs, "{what}: observations");
+    assert_eq!(r.rewards, local.reward, "{what}: rewards");
+    assert_eq!(r.terminated, local.term, "{what}: terminated");
+    assert_eq!(r.truncated, local.trunc, "{what}: truncated");
+    assert_eq!(r.info.as_ref().unwrap().data, local.info, "{what}: info");
+    assert_eq!(r.final_mask, local.final_mask, "{what}: final mask");
+    if local.final_mask.iter().any(|m| *m) {
+        assert_eq!(r.final_observations.as_ref().unwrap().data, local.final_obs, "{what}: final obs");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn parity_with_in_process_unary_and_streaming() {
+    let addr = start(ServeOptions::default()).await;
+    let mut c = client(&addr).await;
+    let n = 7;
+    for task in ["TipInRobust-v0", "SpeedTracking-v0"] {
+        for streaming in [false, true] {
+            let created = c
+                .create_batch(pb::CreateBatchRequest {
+                    task: task.into(),
+                    num_envs: n as u32,
+                    seed: Some(42),
+                    config: Some(same_step_config(0.25)),
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            let id = created.batch_id;
+            let mut local = Local::new(task, n, 42, json!({"episode_seconds": 0.25, "autoreset_mode": "same_step"}));
+            let reset = c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
+            let mut obs = vec![0.0; n * local.env.obs_dim()];
+            local.env.reset(None, None, &mut obs).unwrap();
+            assert_eq!(reset.into_inner().observations.unwrap().data, obs);
+            let steps = 60; // over two autoresets
+            let requests: Vec<pb::StepRequest> = (0..steps)
+                .map(|k| pb::StepRequest {
+                    batch_id: id.clone(),
+                    actions: Some(pb::Tensor {
+                        shape: vec![n as u32, 1],
+                        data: (0..n).map(|i| action(k, i)).collect(),
+                    }),
+                })
+                .collect();
+            let responses: Vec<pb::StepResponse> = if streaming {
+                let outbound =
+                    tokio_stream::iter(requests.clone().into_iter().map(|s| pb::StepStreamRequest { step: Some(s) }));
+                let mut inbound = c.step_stream(outbound).await.unwrap().into_inner();
+                let mut out = Vec::new();
+                while let Some(r) = inbound.next().await {
+                    out.push(r.unwrap().step.unwrap());
+                }
+                out
+            } else {
+                let mut out = Vec::new();
+                for r in &requests {
+                    out.push(c.step(r.clone()).await.unwrap().into_inner());
+                }
+                out
+            };
+            assert_eq!(responses.len(), steps);
+            let mut ended = 0;
+            for (k, r) in responses.iter().enumerate() {
+                local.step(&requests[k].actions.as_ref().unwrap().data);
+                assert_same(&local, r, &format!("{task} streaming={streaming} step {k}"));
+                ended += r.truncated.iter().filter(|t| **t).count();
+            }
+            assert_eq!(ended, 2 * n, "two episode ends per instance");
+            c.close_batch(pb::CloseBatchRequest { batch_id: id }).await.unwrap();
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn errors_map_to_status_codes_and_spare_other_batches() {
+    let addr = start(ServeOptions { max_envs: 100, ..Default::default() }).await;
+    let mut c = client(&addr).await;
+    let good = c
+        .create_batch(pb::CreateBatchRequest { task: "TipIn-v0".into(), num_envs: 4, seed: Some(1), config: None })
+        .await
+        .unwrap()
+        .into_inner()
+        .batch_id;
+    c.reset(pb::ResetRequest { batch_id: good.clone(), ..Default::default() }).await.unwrap();
+    let step = |id: &str, data: Vec<f32>, shape: Vec<u32>| pb::StepRequest {
+        batch_id: id.into(),
+        actions: Some(pb::Tensor { shape, data }),
+    };
+    let code = |r: Result<tonic::Response<pb::StepResponse>, tonic::Status>| r.unwrap_err();
+    let e = code(c.step(step("b-nope", vec![0.0; 4], vec![4, 1])).await);
+    assert_eq!(e.code(), Code::NotFound);
+    assert!(e.message().contains("b-nope"));
+    let e = code(c.step(step(&good, vec![0.0; 3], vec![3, 1])).await);
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().contains("actions"), "{}", e.message());
+    let e = code(c.step(step(&good, vec![0.0, f32::NAN, 0.0, 0.0], vec![4, 1])).await);
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().contains("finite"));
+    let e = code(c.step(pb::StepRequest { batch_id: good.clone(), actions: None }).await);
+    assert_eq!(e.code(), Code::InvalidArgument);
+    let bad_config = |config: pb::BatchConfig| pb::CreateBatchRequest {
+        task: "TipIn-v0".into(),
+        num_envs: 2,
+        seed: None,
+        config: Some(config),
+    };
+    let mut params = std::collections::HashMap::new();
+    params.insert("Ks".to_owned(), -1.0);
+    let e = c.create_batch(bad_config(pb::BatchConfig { params, ..Default::default() })).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().contains("Ks"));
+    let e =
+        c.create_batch(bad_config(pb::BatchConfig { lag_tau: Some(-1.0), ..Default::default() })).await.unwrap_err();
+    assert!(e.code() == Code::InvalidArgument && e.message().contains("lag_tau"));
+    let e = c
+        .create_batch(pb::CreateBatchRequest { task: "Nope-v0".into(), num_envs: 1, seed: None, config: None })
+        .await
+        .unwrap_err();
+    assert!(e.code() == Code::InvalidArgument && e.message().contains("Nope-v0"));
+    let e = c
+        .create_batch(pb::CreateBatchRequest { task: "TipIn-v0".into(), num_envs: 97, seed: None, config: None })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted);
+    let e = c
+        .create_batch(pb::CreateBatchRequest { task: "TipIn-v0".into(), num_envs: 0, seed: None, config: None })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    // Step before reset is a precondition failure.
+    let fresh = c
+        .create_batch(pb::CreateBatchRequest { task: "TipIn-v0".into(), num_envs: 1, seed: None, config: None })
+        .await
+        .unwrap()
+        .into_inner()
+        .batch_id;
+    let e = code(c.step(step(&fresh, vec![0.0], vec![1, 1])).await);
+    assert_eq!(e.code(), Code::FailedPrecondition);
+    let e =
+        c.reset(pb::ResetRequest { batch_id: fresh.clone(), seeds: vec![1, 2], reset_mask: vec![] }).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    let e = c.close_batch(pb::CloseBatchRequest { batch_id: "b-nope".into() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    // Simulate validates its input.
+    let e = c.simulate(pb::SimulateRequest::default()).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    // The good batch still steps after all that.
+    let r = c.step(step(&good, vec![0.1; 4], vec![4, 1])).await.unwrap().into_inner();
+    assert_eq!(r.rewards.len(), 4);
+    let listed = c.list_batches(pb::ListBatchesRequest {}).await.unwrap().into_inner();
+    assert_eq!(listed.batches.len(), 2);
+    assert_eq!(listed.total_envs, 5);
+    assert_eq!(listed.max_envs, 100);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn eight_concurrent_clients_get_correct_results() {
+    let addr = start(ServeOptions::default()).await;
+    let mut tasks = Vec::new();
+    for k in 0..8u64 {
+        let addr = addr.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut c = client(&addr).await;
+            let n = 3 + k as usize;
+            let task = if k % 2 == 0 { "TipIn-v0" } else { "SpeedTrackingRobust-v0" };
+            let id = c
+                .create_batch(pb::CreateBatchRequest {
+                    task: task.into(),
+                    num_envs: n as u32,
+                    seed: Some(100 + k),
+                    config: Some(same_step_config(0.2)),
+                })
+                .await
+                .unwrap()
+                .into_inner()
+                .batch_id;
+            c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
+            let mut local =
+                Local::new(task, n, 100 + k, json!({"episode_seconds": 0.2, "autoreset_mode": "same_step"}));
+            let mut obs = vec![0.0; n * local.env.obs_dim()];
+            local.env.reset(None, None, &mut obs).unwrap();
+            for s in 0..45 {
+                let data: Vec<f32> = (0..n).map(|i| action(s, i)).collect();
+                let r = c
+                    .step(pb::StepRequest {
+                        batch_id: id.clone(),
+                        actions: Some(pb::Tensor { shape: vec![n as u32, 1], data: data.clone() }),
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
+                local.step(&data);
+                assert_same(&local, &r, &format!("client {k} step {s}"));
+            }
+            c.close_batch(pb::CloseBatchRequest { batch_id: id }).await.unwrap();
+        }));
+    }
+    for t in tasks {
+        t.await.unwrap();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_batches_expire() {
+    let addr = start(ServeOptions { idle_timeout: Duration::from_millis(200), ..Default::default() }).await;
+    let mut c = client(&addr).await;
+    let id = c
+        .create_batch(pb::CreateBatchRequest { task: "TipIn-v0".into(), num_envs: 2, seed: None, config: None })
+        .await
+        .unwrap()
+        .into_inner()
+        .batch_id;
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let e = c.reset(pb::ResetRequest { batch_id: id, ..Default::default() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    assert_eq!(c.list_batches(pb::ListBatchesRequest {}).await.unwrap().into_inner().total_envs, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn spec_simulate_health_and_reflection_answer() {
+    let addr = start(ServeOptions::default()).await;
+    let mut c = client(&addr).await;
+    let spec = c
+        .get_spec(pb::GetSpecRequest { task: "driveline_env/SpeedTracking-v0".into(), config: None })
+        .await
+        .unwrap()
+        .into_inner()
+        .spec
+        .unwrap();
+    assert_eq!(spec.observation.unwrap().channels.len(), 10);
+    assert_eq!(spec.tasks.len(), 4);
+    assert_eq!(spec.episode_steps, 3000);
+    let sim = c
+        .simulate(pb::SimulateRequest {
+            input: Some(pb::simulate_request::Input::Step(pb::StepInput { to: 100.0, ..Default::default() })),
+            duration: 0.5,
+            rate: 100.0,
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let local = driveline::sim::simulate(
+        &driveline::sim::SimConfig { duration: 0.5, rate: 100.0, ..Default::default() },
+        &driveline::input::InputProfile::Step { from: 0.0, to: 100.0, onset: 0.0 },
+    )
+    .unwrap();
+    let data = sim.data.unwrap();
+    assert_eq!(data.shape, vec![51, sim.columns.len() as u32]);
+    assert_eq!(&data.data[..sim.columns.len()], local.row(0));
+    assert_eq!(&data.data[50 * sim.columns.len()..], local.row(50));
+
+    let channel = Channel::from_shared(addr.clone()).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let status = health
+        .check(tonic_health::pb::HealthCheckRequest { service: "driveline.v1.DrivelineEnv".into() })
+        .await
+        .unwrap()
+        .into_inner()
+        .status;
+    assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+
+    use tonic_reflection::pb::{v1, v1alpha};
+    let mut r1 = v1::server_reflection_client::ServerReflectionClient::new(channel.clone());
+    let req = v1::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(v1::server_reflection_request::MessageRequest::ListServices(String::new())),
+    };
+    let mut resp = r1.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
+    let Some(v1::server_reflection_response::MessageResponse::ListServicesResponse(list)) =
+        resp.next().await.unwrap().unwrap().message_response
+    else {
+        panic!("no service list")
+    };
+    assert!(list.service.iter().any(|s| s.name == "driveline.v1.DrivelineEnv"));
+    let mut ra = v1alpha::server_reflection_client::ServerReflectionClient::new(channel);
+    let req = v1alpha::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(v1alpha::server_reflection_request::MessageRequest::FileContainingSymbol(
+            "driveline.v1.DrivelineEnv".into(),
+        )),
+    };
+    let mut resp = ra.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
+    let msg = resp.next().await.unwrap().unwrap().message_response.unwrap();
+    assert!(matches!(msg, v1alpha::server_reflection_response::MessageResponse::FileDescriptorResponse(_)));
+}
