@@ -12,7 +12,7 @@ STAMPS := .stamps
 BIN := target/release/driveline
 RESULTS := results
 
-.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env clean
+.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc clean
 
 benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	@mkdir -p $(RESULTS)
@@ -44,14 +44,18 @@ $(STAMPS)/py_env: $(STAMPS)/venv $(PY_ENV_SOURCES)
 lint: $(STAMPS)/venv
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets --release -- -D warnings
-	$(VENV)/bin/ruff check agents tests py_env/python py_env/benchmarks
-	$(VENV)/bin/ruff format --check agents tests py_env/python py_env/benchmarks
+	$(VENV)/bin/ruff check agents tests py_env/python py_env/benchmarks py_env/tools
+	$(VENV)/bin/ruff format --check agents tests py_env/python py_env/benchmarks py_env/tools
 
 rust-test:
 	cargo test --release --workspace
 
 py-test: build $(STAMPS)/venv $(STAMPS)/py_env
 	$(PY) -m pytest -q tests
+
+# gRPC over loopback vs in-process (README table).
+bench-grpc: build $(STAMPS)/py_env
+	$(PY) py_env/benchmarks/bench_grpc.py
 
 # Python-path throughput: vector env, gymnasium.make, NumPy baseline (README table).
 bench-env: $(STAMPS)/py_env

@@ -40,7 +40,9 @@ def generate() -> dict[str, str]:
         out = {}
         for name in FILES:
             text = (Path(tmp) / "driveline" / "v1" / name).read_text()
-            text = text.replace("from driveline.v1 import driveline_pb2", "from driveline_env._proto import driveline_pb2")
+            text = text.replace(
+                "from driveline.v1 import driveline_pb2", "from driveline_env._proto import driveline_pb2"
+            )
             out[name] = HEADER + text
         return out
 

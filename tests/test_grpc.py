@@ -1,0 +1,161 @@
+"""The gRPC backend against a real `driveline serve` process on 127.0.0.1 and a free port:
+bit-identical parity with the in-process backend, errors, health, reflection, fresh stubs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import grpc
+import gymnasium as gym
+import numpy as np
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+
+import driveline_env
+from driveline_env import DrivelineVectorEnv
+from driveline_env._proto import driveline_pb2 as pb
+from driveline_env._proto import driveline_pb2_grpc as pb_grpc
+from driveline_env.remote import ResourceExhaustedError
+from driveline_env.sb3 import DrivelineVecEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def server(driveline_bin: Path) -> Iterator[str]:
+    proc = subprocess.Popen(
+        [str(driveline_bin), "serve", "--listen", "127.0.0.1:0", "--max-envs", "5000", "--idle-timeout", "60"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    line = proc.stdout.readline()
+    assert "listening on" in line, line
+    address = line.strip().rsplit(" ", 1)[-1]
+    yield address
+    proc.terminate()
+    assert proc.wait(timeout=10) == 0
+
+
+def run(venv: DrivelineVectorEnv, steps: int, seed: int) -> list:
+    rng = np.random.default_rng(seed)
+    out = [venv.reset(seed=seed)[0]]
+    for _ in range(steps):
+        obs, rew, term, trunc, info = venv.step(rng.uniform(-1.1, 1.1, (venv.num_envs, 1)))
+        out += [obs, rew, term, trunc]
+        if "final_obs" in info:
+            out.append(np.stack([o for o in info["final_obs"] if o is not None]))
+    return out
+
+
+@pytest.mark.parametrize(
+    "task, mode, stream",
+    [
+        ("TipIn-v0", "next_step", True),
+        ("TipInRobust-v0", "same_step", True),
+        ("SpeedTracking-v0", "same_step", False),
+        ("SpeedTrackingRobust-v0", "next_step", False),
+    ],
+)
+def test_parity_with_in_process(server: str, task: str, mode: str, stream: bool) -> None:
+    backend = f"grpc://{server}" + ("" if stream else "?stream=0")
+    opts = {"episode_seconds": 0.2, "autoreset_mode": mode}
+    local = DrivelineVectorEnv(task, 6, **opts)
+    remote = DrivelineVectorEnv(task, 6, backend=backend, **opts)
+    assert remote.spec_dict == local.spec_dict
+    a, b = run(local, 50, 9), run(remote, 50, 9)
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    remote.close()
+
+
+def test_gym_make_and_sb3_over_grpc(server: str) -> None:
+    env = gym.make("driveline_env/TipInRobust-v0", backend=f"grpc://{server}")
+    here = gym.make("driveline_env/TipInRobust-v0")
+    for e in (env, here):
+        e.reset(seed=4)
+    for _ in range(30):
+        a, b = env.step(np.array([0.3], dtype=np.float32)), here.step(np.array([0.3], dtype=np.float32))
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1:4] == b[1:4]
+    env.close()
+    venv = DrivelineVecEnv("TipIn-v0", n_envs=4, seed=2, backend=f"grpc://{server}", episode_seconds=0.05)
+    ref = DrivelineVecEnv("TipIn-v0", n_envs=4, seed=2, episode_seconds=0.05)
+    np.testing.assert_array_equal(venv.reset(), ref.reset())
+    for _ in range(7):
+        ra, rb = venv.step(np.full((4, 1), 0.1)), ref.step(np.full((4, 1), 0.1))
+        for x, y in zip(ra[:3], rb[:3], strict=True):
+            np.testing.assert_array_equal(x, y)
+        for ia, ib in zip(ra[3], rb[3], strict=True):
+            assert ia.keys() == ib.keys()
+    venv.close()
+
+
+def test_errors_become_python_exceptions(server: str) -> None:
+    backend = f"grpc://{server}"
+    with pytest.raises(ValueError, match="Ks"):
+        DrivelineVectorEnv("TipIn-v0", 2, backend=backend, params={"Ks": -1.0})
+    with pytest.raises(ValueError, match="unknown option `colour`"):
+        DrivelineVectorEnv("TipIn-v0", 2, backend=backend, colour=1)
+    with pytest.raises(ValueError, match="lag_tau"):
+        DrivelineVectorEnv("TipIn-v0", 2, backend=backend, lag_tau="slow")
+    with pytest.raises(ValueError, match="unknown task"):
+        DrivelineVectorEnv("Nope-v0", 2, backend=backend)
+    with pytest.raises(ResourceExhaustedError, match="max-envs"):
+        DrivelineVectorEnv("TipIn-v0", 6000, backend=backend)
+    with pytest.raises(ValueError, match="backend"):
+        DrivelineVectorEnv("TipIn-v0", 2, backend="http://x")
+    venv = DrivelineVectorEnv("TipIn-v0", 2, backend=backend, autoreset_mode="disabled", episode_seconds=0.01)
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.step(np.zeros((2, 1)))
+    venv.reset(seed=0)
+    venv.step(np.zeros((2, 1)))
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.step(np.zeros((2, 1)))
+    venv.reset(options={"reset_mask": np.array([True, True])})
+    # A wrong action count reaches the server when the client-side check is bypassed.
+    with pytest.raises(ValueError, match="actions"):
+        venv._batch.step(np.zeros(3, dtype=np.float32))
+    with pytest.raises(ValueError, match="finite"):
+        venv._batch.step(np.array([0.0, np.nan], dtype=np.float32))
+    venv.step(np.zeros((2, 1)))  # the stream reopens after an error
+    batch_id = venv._batch.batch_id
+    venv.close()
+    stub = pb_grpc.DrivelineEnvStub(grpc.insecure_channel(server))
+    with pytest.raises(grpc.RpcError) as e:
+        stub.Reset(pb.ResetRequest(batch_id=batch_id))
+    assert e.value.code() == grpc.StatusCode.NOT_FOUND
+
+
+def test_health_and_reflection_answer(server: str) -> None:
+    channel = grpc.insecure_channel(server)
+    health = health_pb2_grpc.HealthStub(channel)
+    reply = health.Check(health_pb2.HealthCheckRequest(service="driveline.v1.DrivelineEnv"))
+    assert reply.status == health_pb2.HealthCheckResponse.SERVING
+    refl = reflection_pb2_grpc.ServerReflectionStub(channel)
+    responses = refl.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]))
+    names = {s.name for s in next(responses).list_services_response.service}
+    assert {"driveline.v1.DrivelineEnv", "grpc.health.v1.Health"} <= names
+    spec = pb_grpc.DrivelineEnvStub(channel).GetSpec(pb.GetSpecRequest(task="TipIn-v0")).spec
+    assert [c.name for c in spec.observation.channels][:3] == ["engine_speed", "wheel_speed", "accel"]
+
+
+def test_simulate_over_grpc_matches(server: str) -> None:
+    stub = pb_grpc.DrivelineEnvStub(grpc.insecure_channel(server))
+    reply = stub.Simulate(
+        pb.SimulateRequest(step=pb.StepInput(to=100.0, zeta=0.8, omega_n=3.0), duration=1.0, rate=100)
+    )
+    data = np.asarray(reply.data.data).reshape(tuple(reply.data.shape))
+    local = driveline_env.simulate(100.0, filter=(0.8, 3.0), duration=1.0, rate=100.0)
+    assert list(reply.columns) == list(local)
+    for j, name in enumerate(reply.columns):
+        np.testing.assert_array_equal(data[:, j], local[name])
+
+
+def test_committed_stubs_are_fresh() -> None:
+    done = subprocess.run([sys.executable, str(ROOT / "py_env" / "tools" / "gen_proto.py"), "--check"])
+    assert done.returncode == 0, "regenerate with: .venv/bin/python py_env/tools/gen_proto.py"
