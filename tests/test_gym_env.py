@@ -247,3 +247,14 @@ def test_options_change_the_dynamics() -> None:
     assert not np.array_equal(base, noisy)
     # Noise touches only the measured channels.
     np.testing.assert_array_equal(base[:, 4:6], noisy[:, 4:6])
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_default_wrappers_raise_no_warnings(env_id: str) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id)
+        env.reset(seed=0)
+        for _ in range(3):
+            env.step(env.action_space.sample())
+        env.close()

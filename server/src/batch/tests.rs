@@ -267,3 +267,24 @@ fn pass_through_terms_are_balanced() {
         assert!((0.3..3.0).contains(&ratio), "{task}: track/jerk = {ratio}");
     }
 }
+
+#[test]
+fn divergence_terminates_without_nan_observations() {
+    let mut env = BatchEnv::new("TipIn-v0", 3, Some(1), &Value::Null, Some(1)).unwrap();
+    let mut b = Bufs::new(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    b.step(&mut env, &[0.0; 3]).unwrap();
+    let before = b.obs.clone();
+    // Corrupt instance 1's plant state, as a numerical blow-up would.
+    env.state[slot(1, idx::SHAFT_TWIST)] = f64::NAN;
+    b.step(&mut env, &[0.0; 3]).unwrap();
+    assert_eq!(b.term, vec![false, true, false]);
+    assert_eq!(b.info[INFO_LEN + INFO_LEN - 1], 1.0, "diverged flag");
+    assert_eq!(b.reward[1], 0.0);
+    assert!(b.obs.iter().all(|v| v.is_finite()));
+    assert_eq!(&b.obs[7..14], &before[7..14], "the last finite observation is returned");
+    // Next-step autoreset starts a fresh, finite episode; the other instances never noticed.
+    b.step(&mut env, &[0.0; 3]).unwrap();
+    assert!(!b.term.iter().any(|t| *t));
+    assert!(env.state.iter().all(|v| v.is_finite()));
+}
