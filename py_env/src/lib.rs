@@ -291,5 +291,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add("STATE_NAMES", driveline::tasks::STATE_CHANNELS.iter().map(|c| c.name).collect::<Vec<_>>())?;
     m.add("COLUMNS", COLUMNS.iter().map(|c| c.0).collect::<Vec<_>>())?;
+    m.add("OPTION_NAMES", driveline::tasks::OPTION_NAMES.to_vec())?;
     Ok(())
 }

@@ -7,6 +7,8 @@ STATE_NAMES: list[str]
 """Names of the plant state returned by ``BatchEnv.plant_state``."""
 COLUMNS: list[str]
 """Columns returned by ``simulate``."""
+OPTION_NAMES: list[str]
+"""Options every task accepts."""
 
 class BatchEnv:
     """A batch of driveline environments of one task, stepped in one call (GIL released)."""

@@ -11,20 +11,8 @@ import numpy as np
 
 from driveline_env import _core
 
-#: Options every task accepts; see the README's task section for meanings, units and defaults.
-OPTION_NAMES = (
-    "params",
-    "randomize",
-    "noise",
-    "delay_steps",
-    "lag_tau",
-    "control_period",
-    "episode_seconds",
-    "reward_weights",
-    "observe",
-    "autoreset_mode",
-    "substep",
-)
+#: Options every task accepts (the engine's list); see the README's task section.
+OPTION_NAMES: tuple[str, ...] = tuple(_core.OPTION_NAMES)
 
 
 def _plain(value: Any) -> Any:
