@@ -281,6 +281,60 @@ fn input_from_json(v: &Value) -> PyResult<InputProfile> {
     Ok(profile)
 }
 
+/// Real and imaginary parts of a complex vector.
+type ComplexParts<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
+
+/// Frequency response `Y/U` at `omegas` [rad/s] from records sampled at `fs` [Hz]; returns
+/// (real parts, imaginary parts).
+#[pyfunction]
+#[pyo3(signature = (u, y, fs, omegas, nfft=4096, method="difference"))]
+fn frf<'py>(
+    py: Python<'py>,
+    u: PyReadonlyArray1<'py, f64>,
+    y: PyReadonlyArray1<'py, f64>,
+    fs: f64,
+    omegas: PyReadonlyArray1<'py, f64>,
+    nfft: usize,
+    method: &str,
+) -> PyResult<ComplexParts<'py>> {
+    let method = driveline::ident::FrfMethod::parse(method).ok_or_else(|| {
+        PyValueError::new_err(format!("method must be \"difference\" or \"paper_hann\", got {method:?}"))
+    })?;
+    let (u, y, w) = (u.as_slice()?, y.as_slice()?, omegas.as_slice()?);
+    let g = py
+        .detach(|| driveline::ident::frf(u, y, fs, w, nfft, method))
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok((
+        g.iter().map(|c| c.re).collect::<Vec<_>>().into_pyarray(py),
+        g.iter().map(|c| c.im).collect::<Vec<_>>().into_pyarray(py),
+    ))
+}
+
+/// Template size in `plane` ("complex" or "nichols"): (hull area, covering radius, centre x, centre y).
+#[pyfunction]
+#[pyo3(signature = (re, im, plane="complex"))]
+fn template_metrics(
+    re: PyReadonlyArray1<'_, f64>,
+    im: PyReadonlyArray1<'_, f64>,
+    plane: &str,
+) -> PyResult<(f64, f64, f64, f64)> {
+    use driveline::templates::{Plane, hull_area, min_enclosing_circle, to_plane};
+    let plane = Plane::parse(plane)
+        .ok_or_else(|| PyValueError::new_err(format!("plane must be \"complex\" or \"nichols\", got {plane:?}")))?;
+    let (re, im) = (re.as_slice()?, im.as_slice()?);
+    if re.len() != im.len() {
+        return Err(PyValueError::new_err(format!("re and im lengths differ: {} and {}", re.len(), im.len())));
+    }
+    if re.iter().chain(im).any(|v| !v.is_finite()) {
+        return Err(PyValueError::new_err("template points must be finite"));
+    }
+    let pts: Vec<_> = re.iter().zip(im).map(|(a, b)| nalgebra::Complex::new(*a, *b)).collect();
+    let xy = to_plane(&pts, plane);
+    let (cx, cy, r) =
+        min_enclosing_circle(&xy).ok_or_else(|| PyValueError::new_err("a template needs at least one point"))?;
+    Ok((hull_area(&xy), r, cx, cy))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBatchEnv>()?;
@@ -289,6 +343,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(info_names, m)?)?;
     m.add_function(wrap_pyfunction!(params, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(frf, m)?)?;
+    m.add_function(wrap_pyfunction!(template_metrics, m)?)?;
     m.add("STATE_NAMES", driveline::tasks::STATE_CHANNELS.iter().map(|c| c.name).collect::<Vec<_>>())?;
     m.add("COLUMNS", COLUMNS.iter().map(|c| c.0).collect::<Vec<_>>())?;
     m.add("OPTION_NAMES", driveline::tasks::OPTION_NAMES.to_vec())?;

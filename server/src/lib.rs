@@ -9,6 +9,7 @@
 pub mod batch;
 pub mod cases;
 pub mod error;
+pub mod ident;
 pub mod input;
 pub mod integrator;
 pub mod linear;
@@ -25,6 +26,7 @@ pub mod sim;
 pub mod spring;
 pub mod steady;
 pub mod tasks;
+pub mod templates;
 
 /// Generated gRPC types and client/server of `proto/driveline/v1/driveline.proto`.
 #[cfg(feature = "grpc")]

@@ -80,3 +80,18 @@ def simulate(
     substep: float | None = None,
 ) -> dict[str, npt.NDArray[np.float64]]:
     """Open-loop simulation from rest; ``input`` is a JSON object describing the torque profile."""
+
+def frf(
+    u: npt.NDArray[np.float64],
+    y: npt.NDArray[np.float64],
+    fs: float,
+    omegas: npt.NDArray[np.float64],
+    nfft: int = 4096,
+    method: str = "difference",
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Frequency response Y/U at ``omegas`` [rad/s]; returns (real, imaginary) parts."""
+
+def template_metrics(
+    re: npt.NDArray[np.float64], im: npt.NDArray[np.float64], plane: str = "complex"
+) -> tuple[float, float, float, float]:
+    """(convex-hull area, minimum covering radius, centre x, centre y) of a template in ``plane``."""

@@ -1,0 +1,68 @@
+"""Frequency-response identification and QFT template size (the paper's section V).
+
+``frf`` estimates the linear time-invariant equivalent's response from sampled records;
+``template_area`` and ``covering_radius`` measure a template (the response points of a plant set
+at one frequency). The loops run in Rust.
+
+Planes: ``"complex"`` (real × imaginary part of the response) or ``"nichols"`` (phase in degrees
+× magnitude in dB, scaled 1° ↔ 1 dB; phases unwrapped to within ±180° of the first point).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from driveline_env import _core
+
+#: The paper's design frequencies [rad/s] (Fig. 9).
+DESIGN_FREQUENCIES = (0.5, 1.0, 2.0, 5.0, 12.0, 15.0, 18.0, 20.0)
+
+
+def _vector(name: str, x: Any) -> np.ndarray:
+    a = np.ascontiguousarray(np.asarray(x, dtype=np.float64))
+    if a.ndim != 1:
+        raise ValueError(f"{name} must be one-dimensional, got shape {a.shape}")
+    return a
+
+
+def frf(
+    u: Any,
+    y: Any,
+    fs: float,
+    freqs: Any = DESIGN_FREQUENCIES,
+    nfft: int = 4096,
+    method: str = "difference",
+) -> np.ndarray:
+    """Complex frequency response ``Y(jω)/U(jω)`` at ``freqs`` [rad/s].
+
+    :param u: input record (e.g. engine torque [N·m]), sampled at ``fs`` [Hz].
+    :param y: output record of the same length (e.g. wheel speed [rad/s]).
+    :param method: ``"difference"`` (default): DTFT ratio of the first differences, exact at each
+        frequency; correct for records that start at rest and end settled, such as step
+        responses, without any window. ``"paper_hann"``: the paper's literal recipe (Hann window on
+        the raw records, ``nfft``-point DFT, ratio interpolated between bins); on the linear twin
+        it misses the true response by up to ~6200 % in magnitude and ~180° in phase, and is kept
+        for reproduction only.
+    :raises ValueError: mismatched or non-finite records, frequencies at or above Nyquist, an input
+        without energy at a frequency.
+    """
+    re, im = _core.frf(_vector("u", u), _vector("y", y), float(fs), _vector("freqs", freqs), int(nfft), method)
+    return re + 1j * im
+
+
+def _points(points: Any) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(points, dtype=np.complex128).ravel()
+    return np.ascontiguousarray(p.real), np.ascontiguousarray(p.imag)
+
+
+def template_area(points: Any, plane: str = "complex") -> float:
+    """Area of the convex hull of a template's points in ``plane`` (complex: response units²;
+    nichols: degree·dB)."""
+    return _core.template_metrics(*_points(points), plane)[0]
+
+
+def covering_radius(points: Any, plane: str = "complex") -> float:
+    """Radius of the minimum circle enclosing a template's points in ``plane``."""
+    return _core.template_metrics(*_points(points), plane)[1]

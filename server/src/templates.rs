@@ -1,0 +1,186 @@
+//! QFT uncertainty-template geometry: a template is the set of frequency-response points of a
+//! plant set at one frequency; its size is measured by the area of the points' convex hull and
+//! the radius of their minimum enclosing circle, in a stated plane.
+
+use nalgebra::Complex;
+
+/// The plane a template is measured in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Plane {
+    /// Real part × imaginary part of the response (units of the response).
+    #[default]
+    Complex,
+    /// Nichols chart: phase [degrees] × magnitude [dB], scaled 1° ↔ 1 dB. Phases are unwrapped
+    /// to within ±180° of the template's first point, so a template straddling −180° stays whole.
+    Nichols,
+}
+
+impl Plane {
+    /// Parses `complex` or `nichols`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "complex" => Some(Self::Complex),
+            "nichols" => Some(Self::Nichols),
+            _ => None,
+        }
+    }
+}
+
+/// The points in `plane` coordinates (x, y); non-finite or zero responses are dropped in Nichols.
+pub fn to_plane(points: &[Complex<f64>], plane: Plane) -> Vec<(f64, f64)> {
+    match plane {
+        Plane::Complex => points.iter().map(|p| (p.re, p.im)).collect(),
+        Plane::Nichols => {
+            let mut out = Vec::with_capacity(points.len());
+            let mut first: Option<f64> = None;
+            for p in points.iter().filter(|p| p.norm() > 0.0 && p.norm().is_finite()) {
+                let mut phase = p.arg().to_degrees();
+                if let Some(f) = first {
+                    phase -= 360.0 * ((phase - f) / 360.0).round();
+                } else {
+                    first = Some(phase);
+                }
+                out.push((phase, 20.0 * p.norm().log10()));
+            }
+            out
+        }
+    }
+}
+
+fn cross(o: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
+    (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
+}
+
+/// Convex hull, counter-clockwise, by Andrew's monotone chain.
+pub fn convex_hull(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut p: Vec<(f64, f64)> = points.iter().copied().filter(|q| q.0.is_finite() && q.1.is_finite()).collect();
+    p.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    p.dedup();
+    if p.len() < 3 {
+        return p;
+    }
+    let mut hull: Vec<(f64, f64)> = Vec::with_capacity(2 * p.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &(f64, f64)>> =
+            if pass == 0 { Box::new(p.iter()) } else { Box::new(p.iter().rev()) };
+        for &q in iter {
+            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0 {
+                hull.pop();
+            }
+            hull.push(q);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Area of the convex hull of `points` (0 for fewer than three non-collinear points).
+pub fn hull_area(points: &[(f64, f64)]) -> f64 {
+    let h = convex_hull(points);
+    if h.len() < 3 {
+        return 0.0;
+    }
+    let mut twice = 0.0;
+    for i in 0..h.len() {
+        let (a, b) = (h[i], h[(i + 1) % h.len()]);
+        twice += a.0 * b.1 - b.0 * a.1;
+    }
+    0.5 * twice.abs()
+}
+
+/// A circle `(centre x, centre y, radius)`.
+pub type Circle = (f64, f64, f64);
+
+fn circle_two(a: (f64, f64), b: (f64, f64)) -> Circle {
+    let (cx, cy) = (0.5 * (a.0 + b.0), 0.5 * (a.1 + b.1));
+    (cx, cy, ((a.0 - cx).powi(2) + (a.1 - cy).powi(2)).sqrt())
+}
+
+fn circle_three(a: (f64, f64), b: (f64, f64), c: (f64, f64)) -> Circle {
+    let d = 2.0 * (a.0 * (b.1 - c.1) + b.0 * (c.1 - a.1) + c.0 * (a.1 - b.1));
+    if d.abs() < 1e-300 {
+        // Collinear: the circle on the farthest pair.
+        let cands = [circle_two(a, b), circle_two(a, c), circle_two(b, c)];
+        return cands.into_iter().fold((0.0, 0.0, -1.0), |m, c| if c.2 > m.2 { c } else { m });
+    }
+    let sq = |p: (f64, f64)| p.0 * p.0 + p.1 * p.1;
+    let ux = (sq(a) * (b.1 - c.1) + sq(b) * (c.1 - a.1) + sq(c) * (a.1 - b.1)) / d;
+    let uy = (sq(a) * (c.0 - b.0) + sq(b) * (a.0 - c.0) + sq(c) * (b.0 - a.0)) / d;
+    (ux, uy, ((a.0 - ux).powi(2) + (a.1 - uy).powi(2)).sqrt())
+}
+
+fn inside(c: Circle, p: (f64, f64)) -> bool {
+    ((p.0 - c.0).powi(2) + (p.1 - c.1).powi(2)).sqrt() <= c.2 * (1.0 + 1e-12) + 1e-300
+}
+
+/// Minimum enclosing circle of `points` (Welzl's algorithm, iterative, on the hull vertices;
+/// `None` for no points).
+pub fn min_enclosing_circle(points: &[(f64, f64)]) -> Option<Circle> {
+    let p = convex_hull(points);
+    match p.len() {
+        0 => return None,
+        1 => return Some((p[0].0, p[0].1, 0.0)),
+        _ => {}
+    }
+    let mut c = circle_two(p[0], p[1]);
+    for i in 0..p.len() {
+        if inside(c, p[i]) {
+            continue;
+        }
+        c = (p[i].0, p[i].1, 0.0);
+        for j in 0..i {
+            if inside(c, p[j]) {
+                continue;
+            }
+            c = circle_two(p[i], p[j]);
+            for k in 0..j {
+                if !inside(c, p[k]) {
+                    c = circle_three(p[i], p[j], p[k]);
+                }
+            }
+        }
+    }
+    Some(c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn square_and_triangle() {
+        let sq = [(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (1.0, 1.0), (0.5, 1.5)];
+        assert!((hull_area(&sq) - 4.0).abs() < 1e-12);
+        let (cx, cy, r) = min_enclosing_circle(&sq).unwrap();
+        assert!((cx - 1.0).abs() < 1e-12 && (cy - 1.0).abs() < 1e-12 && (r - 2f64.sqrt()).abs() < 1e-12);
+        // Obtuse triangle: the circle on the longest side.
+        let tri = [(0.0, 0.0), (4.0, 0.0), (2.0, 0.5)];
+        let (_, _, r) = min_enclosing_circle(&tri).unwrap();
+        assert!((r - 2.0).abs() < 1e-12);
+        assert!((hull_area(&tri) - 1.0).abs() < 1e-12);
+        assert_eq!(hull_area(&[(0.0, 0.0), (1.0, 1.0), (2.0, 2.0)]), 0.0);
+        assert_eq!(min_enclosing_circle(&[]), None);
+    }
+
+    #[test]
+    fn circle_encloses_random_points_minimally() {
+        let mut rng = crate::rng::Rng::new(4);
+        for _ in 0..50 {
+            let pts: Vec<(f64, f64)> = (0..40).map(|_| (rng.normal(), 0.3 * rng.normal())).collect();
+            let c = min_enclosing_circle(&pts).unwrap();
+            assert!(pts.iter().all(|p| inside((c.0, c.1, c.2 * (1.0 + 1e-9)), *p)));
+            // Minimal: shrinking by 1e-6 leaves a point outside.
+            assert!(pts.iter().any(|p| !inside((c.0, c.1, c.2 * (1.0 - 1e-6)), *p)));
+        }
+    }
+
+    #[test]
+    fn nichols_unwraps_across_minus_180() {
+        let pts =
+            [Complex::from_polar(1.0, (-179.0f64).to_radians()), Complex::from_polar(10.0, 179.0f64.to_radians())];
+        let xy = to_plane(&pts, Plane::Nichols);
+        assert!((xy[0].0 + 179.0).abs() < 1e-9 && (xy[1].0 + 181.0).abs() < 1e-9);
+        assert!((xy[1].1 - 20.0).abs() < 1e-12);
+    }
+}
