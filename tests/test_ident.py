@@ -52,3 +52,17 @@ def test_frf_errors() -> None:
         ident.frf(u, u, 10.0, [1.0], method="welch")
     with pytest.raises(ValueError, match="one-dimensional"):
         ident.frf(np.ones((2, 5)), np.ones((2, 5)), 10.0)
+
+
+def test_parametric_templates() -> None:
+    pts = ident.parametric_templates(levels=3)
+    assert pts.shape == (3**5, 8)
+    nominal = ident.parametric_templates(ranges={}, levels=1)
+    # The nominal plant sits at the centre of the 3-level grid.
+    np.testing.assert_array_equal(pts[(3**5) // 2], nominal[0])
+    areas = [ident.template_area(pts[:, k], plane="nichols") for k in range(8)]
+    assert all(a > 0 for a in areas)
+    with pytest.raises(ValueError, match="unknown parameter"):
+        ident.parametric_templates(ranges={"Nope": (1, 1)})
+    with pytest.raises(ValueError, match="output"):
+        ident.parametric_templates(output="torque")

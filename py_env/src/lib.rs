@@ -284,6 +284,9 @@ fn input_from_json(v: &Value) -> PyResult<InputProfile> {
 /// Real and imaginary parts of a complex vector.
 type ComplexParts<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
 
+/// Real and imaginary parts of a complex matrix.
+type ComplexMatrix<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
 /// Frequency response `Y/U` at `omegas` [rad/s] from records sampled at `fs` [Hz]; returns
 /// (real parts, imaginary parts).
 #[pyfunction]
@@ -335,6 +338,40 @@ fn template_metrics(
     Ok((hull_area(&xy), r, cx, cy))
 }
 
+/// Exact FRFs of the linear twin over a parameter grid: `ranges` is a JSON object
+/// `{name: [low, high]}` of factors; returns (real, imaginary) parts, shape (plants, frequencies).
+#[pyfunction]
+#[pyo3(signature = (omegas, ranges="{}", levels=3, params="{}", output="wheel_speed"))]
+fn parametric_frf<'py>(
+    py: Python<'py>,
+    omegas: PyReadonlyArray1<'py, f64>,
+    ranges: &str,
+    levels: usize,
+    params: &str,
+    output: &str,
+) -> PyResult<ComplexMatrix<'py>> {
+    let base = params_from_json(params)?;
+    let output = driveline::templates::Output::parse(output).ok_or_else(|| {
+        PyValueError::new_err(format!("output must be wheel_speed, vehicle_speed or accel, got {output:?}"))
+    })?;
+    let v = parse_json("ranges", ranges)?;
+    let map = v.as_object().ok_or_else(|| PyValueError::new_err("ranges must be a dict of NAME: [low, high]"))?;
+    let mut list = Vec::new();
+    for (name, r) in map {
+        let pair = r.as_array().filter(|a| a.len() == 2).and_then(|a| Some((a[0].as_f64()?, a[1].as_f64()?)));
+        let (lo, hi) = pair.ok_or_else(|| PyValueError::new_err(format!("ranges: {name}: expected [low, high]")))?;
+        list.push((name.as_str(), lo, hi));
+    }
+    let w = omegas.as_slice()?;
+    let set = py
+        .detach(|| driveline::templates::parametric_responses(&base, &list, levels, w, output))
+        .map_err(PyValueError::new_err)?;
+    let (n, m) = (set.len(), w.len());
+    let re: Vec<f64> = set.iter().flat_map(|r| r.iter().map(|c| c.re)).collect();
+    let im: Vec<f64> = set.iter().flat_map(|r| r.iter().map(|c| c.im)).collect();
+    Ok((to_2d(py, re, n, m)?, to_2d(py, im, n, m)?))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBatchEnv>()?;
@@ -345,6 +382,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(frf, m)?)?;
     m.add_function(wrap_pyfunction!(template_metrics, m)?)?;
+    m.add_function(wrap_pyfunction!(parametric_frf, m)?)?;
     m.add("STATE_NAMES", driveline::tasks::STATE_CHANNELS.iter().map(|c| c.name).collect::<Vec<_>>())?;
     m.add("COLUMNS", COLUMNS.iter().map(|c| c.0).collect::<Vec<_>>())?;
     m.add("OPTION_NAMES", driveline::tasks::OPTION_NAMES.to_vec())?;

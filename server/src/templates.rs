@@ -144,9 +144,107 @@ pub fn min_enclosing_circle(points: &[(f64, f64)]) -> Option<Circle> {
     Some(c)
 }
 
+/// Which signal the linear time-invariant equivalent maps engine torque to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Output {
+    /// Wheel speed ωw [rad/s per N·m] (the default).
+    #[default]
+    WheelSpeed,
+    /// Vehicle speed rw·ωw [m/s per N·m].
+    VehicleSpeed,
+    /// Vehicle acceleration rw·dωw/dt [m/s² per N·m].
+    Accel,
+}
+
+impl Output {
+    /// Parses `wheel_speed`, `vehicle_speed` or `accel`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "wheel_speed" => Some(Self::WheelSpeed),
+            "vehicle_speed" => Some(Self::VehicleSpeed),
+            "accel" => Some(Self::Accel),
+            _ => None,
+        }
+    }
+}
+
+/// Most plants a parametric grid may hold.
+pub const MAX_GRID: usize = 1_000_000;
+
+/// Exact frequency responses (engine torque → `output`) of the linear twin, at rest, for every
+/// plant of a grid: each parameter of `ranges` scaled by `levels` equally spaced factors between
+/// its low and high factor (`levels = 1`: the midpoint). Returns `[plant][frequency]`; the grid is
+/// in row-major order of `ranges`.
+pub fn parametric_responses(
+    base: &crate::params::DrivelineParams,
+    ranges: &[(&str, f64, f64)],
+    levels: usize,
+    omegas: &[f64],
+    output: Output,
+) -> Result<Vec<Vec<Complex<f64>>>, String> {
+    use crate::model::{Driveline, ModelKind, State, idx};
+    if levels == 0 {
+        return Err("levels must be at least 1".into());
+    }
+    let count = levels.checked_pow(ranges.len() as u32).filter(|c| *c <= MAX_GRID);
+    let count = count.ok_or_else(|| format!("levels^parameters exceeds {MAX_GRID} plants"))?;
+    if let Some(w) = omegas.iter().find(|w| !(w.is_finite() && **w >= 0.0)) {
+        return Err(format!("frequency {w} rad/s must be finite and >= 0"));
+    }
+    let factor = |lo: f64, hi: f64, k: usize| {
+        if levels == 1 { 0.5 * (lo + hi) } else { lo + (hi - lo) * k as f64 / (levels - 1) as f64 }
+    };
+    let mut out = Vec::with_capacity(count);
+    for n in 0..count {
+        let mut p = *base;
+        let mut rest = n;
+        for &(name, lo, hi) in ranges.iter().rev() {
+            let k = rest % levels;
+            rest /= levels;
+            let v = p.get(name).ok_or_else(|| format!("unknown parameter `{name}`"))? * factor(lo, hi, k);
+            p.set(name, v).map_err(|e| e.to_string())?;
+        }
+        let model = Driveline::new(p, ModelKind::Linear).map_err(|e| e.to_string())?;
+        let ss = crate::linear::StateSpace::linearise(&model, &State::zeros());
+        let mut c = State::zeros();
+        c[idx::WHEEL_SPEED] = 1.0;
+        let row = omegas
+            .iter()
+            .map(|&w| {
+                let g = ss.frequency_response(&c, w).ok_or_else(|| format!("{w} rad/s is a pole of the plant"))?;
+                Ok(match output {
+                    Output::WheelSpeed => g,
+                    Output::VehicleSpeed => g * p.rw,
+                    Output::Accel => g * Complex::new(0.0, w * p.rw),
+                })
+            })
+            .collect::<Result<Vec<_>, String>>()?;
+        out.push(row);
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn parametric_grid_contains_the_nominal_plant() {
+        let base = crate::params::DrivelineParams::default();
+        let ranges = [("Jeq", 0.8, 1.2), ("Ks", 0.8, 1.2)];
+        let w = [1.0, 10.0];
+        let set = parametric_responses(&base, &ranges, 3, &w, Output::WheelSpeed).unwrap();
+        assert_eq!(set.len(), 9);
+        let nominal = parametric_responses(&base, &[], 1, &w, Output::WheelSpeed).unwrap();
+        assert_eq!(set[4], nominal[0], "the middle of a 3-level grid is the nominal plant");
+        let pts: Vec<(f64, f64)> = set.iter().map(|r| (r[1].re, r[1].im)).collect();
+        assert!(hull_area(&pts) > 0.0);
+        let flat = parametric_responses(&base, &[("Jeq", 1.0, 1.0)], 4, &w, Output::Accel).unwrap();
+        assert!(flat.windows(2).all(|p| p[0] == p[1]));
+        assert!(parametric_responses(&base, &[("Nope", 1.0, 1.0)], 2, &w, Output::Accel).is_err());
+        assert!(parametric_responses(&base, &ranges, 0, &w, Output::Accel).is_err());
+        assert!(parametric_responses(&base, &[("Jeq", -1.0, 1.0)], 2, &w, Output::Accel).is_err());
+    }
 
     #[test]
     fn square_and_triangle() {

@@ -95,3 +95,12 @@ def template_metrics(
     re: npt.NDArray[np.float64], im: npt.NDArray[np.float64], plane: str = "complex"
 ) -> tuple[float, float, float, float]:
     """(convex-hull area, minimum covering radius, centre x, centre y) of a template in ``plane``."""
+
+def parametric_frf(
+    omegas: npt.NDArray[np.float64],
+    ranges: str = "{}",
+    levels: int = 3,
+    params: str = "{}",
+    output: str = "wheel_speed",
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Exact linear-twin FRFs over a parameter-factor grid; (real, imaginary), shape (plants, frequencies)."""

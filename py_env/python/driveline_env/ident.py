@@ -10,6 +10,7 @@ Planes: ``"complex"`` (real × imaginary part of the response) or ``"nichols"`` 
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -66,3 +67,28 @@ def template_area(points: Any, plane: str = "complex") -> float:
 def covering_radius(points: Any, plane: str = "complex") -> float:
     """Radius of the minimum circle enclosing a template's points in ``plane``."""
     return _core.template_metrics(*_points(points), plane)[1]
+
+
+#: The robust tasks' parameter factor ranges (the default plant uncertainty).
+ROBUST_RANGES = {"Cs": (0.7, 1.3), "Jeq": (0.8, 1.2), "Ks": (0.8, 1.2), "M2cl": (0.8, 1.2), "alpha_bl": (0.5, 1.5)}
+
+
+def parametric_templates(
+    freqs: Any = DESIGN_FREQUENCIES,
+    ranges: dict[str, tuple[float, float]] | None = None,
+    levels: int = 3,
+    params: dict[str, float] | None = None,
+    output: str = "wheel_speed",
+) -> np.ndarray:
+    """Template points from parametric uncertainty: the exact responses (engine torque →
+    ``output``: ``"wheel_speed"``, ``"vehicle_speed"`` or ``"accel"``) of the linear twin for every
+    plant of a grid of ``levels`` factors per parameter of ``ranges`` (default: the robust tasks'
+    ranges; parameters without stiffness in the linear twin, such as ``alpha_bl``, leave it
+    unchanged). Returns a complex array of shape (plants, len(freqs)); column ``k`` is the
+    template at ``freqs[k]``."""
+    ranges = ROBUST_RANGES if ranges is None else ranges
+    plain = {str(k): [float(lo), float(hi)] for k, (lo, hi) in ranges.items()}
+    re, im = _core.parametric_frf(
+        _vector("freqs", freqs), json.dumps(plain), int(levels), json.dumps(params or {}), output
+    )
+    return re + 1j * im
