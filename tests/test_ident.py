@@ -66,3 +66,18 @@ def test_parametric_templates() -> None:
         ident.parametric_templates(ranges={"Nope": (1, 1)})
     with pytest.raises(ValueError, match="output"):
         ident.parametric_templates(output="torque")
+
+
+def test_nonlinearity_widens_identified_templates() -> None:
+    freqs = [1.0, 2.0, 5.0, 12.0, 15.0]
+    inputs = ident.paper_inputs(levels=2)
+    assert len(inputs) == 8 and inputs[0] == (100.0, 0.5912, 2.6667)
+    lin = ident.identified_templates(freqs, inputs, linear=True)
+    nonlin = ident.identified_templates(freqs, inputs)
+    assert lin.shape == nonlin.shape == (8, 5)
+    for k in range(len(freqs)):
+        # The linear twin's template is a point up to drag; the backlash and clutch spread it.
+        assert ident.template_area(nonlin[:, k]) > 10 * ident.template_area(lin[:, k])
+        assert ident.covering_radius(nonlin[:, k], "nichols") > 5 * ident.covering_radius(lin[:, k], "nichols")
+    with pytest.raises(ValueError, match="levels"):
+        ident.paper_inputs(0)

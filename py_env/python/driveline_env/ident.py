@@ -92,3 +92,47 @@ def parametric_templates(
         _vector("freqs", freqs), json.dumps(plain), int(levels), json.dumps(params or {}), output
     )
     return re + 1j * im
+
+
+#: The paper's typical-input ranges (section V): step amplitude [N·m], ζ, ωn [rad/s].
+PAPER_INPUT_RANGES = {"amplitude": (100.0, 400.0), "zeta": (0.5912, 1.2), "omega_n": (2.6667, 3.3832)}
+
+
+def paper_inputs(levels: int = 3) -> list[tuple[float, float, float]]:
+    """The paper's input set on a grid: ``levels`` equally spaced values of each of amplitude,
+    ζ and ωn (``levels**3`` inputs: steps through ωn²/(s²+2ζωn s+ωn²))."""
+    if levels < 1:
+        raise ValueError(f"levels must be at least 1, got {levels}")
+    axes = [np.linspace(lo, hi, levels) if levels > 1 else [(lo + hi) / 2] for lo, hi in PAPER_INPUT_RANGES.values()]
+    return [(float(a), float(z), float(w)) for a in axes[0] for z in axes[1] for w in axes[2]]
+
+
+def identified_templates(
+    freqs: Any = DESIGN_FREQUENCIES,
+    inputs: list[tuple[float, float, float]] | None = None,
+    *,
+    linear: bool = False,
+    params: dict[str, float] | None = None,
+    output: str = "wheel_speed",
+    fs: float = 50.0,
+    samples: int = 2500,
+    method: str = "difference",
+) -> np.ndarray:
+    """Template points by identification: for each input ``(amplitude, ζ, ωn)`` (default
+    ``paper_inputs()``), simulate the plant from rest (``linear=True``: the linear twin) sampled at
+    ``fs`` [Hz] for ``samples`` samples and estimate the response engine torque → ``output``
+    (a column of ``driveline simulate``, e.g. ``"wheel_speed"``). Returns a complex array of shape
+    (inputs, len(freqs)); column ``k`` is the template at ``freqs[k]``."""
+    from driveline_env.sim import simulate
+
+    inputs = paper_inputs() if inputs is None else inputs
+    freqs = _vector("freqs", freqs)
+    rows = []
+    for amplitude, zeta, omega_n in inputs:
+        r = simulate(
+            amplitude, filter=(zeta, omega_n), duration=(samples - 1) / fs, rate=fs, linear=linear, params=params
+        )
+        if output not in r:
+            raise ValueError(f"output must be a simulate column such as 'wheel_speed', got {output!r}")
+        rows.append(frf(r["te"], r[output], fs, freqs, method=method))
+    return np.array(rows)
