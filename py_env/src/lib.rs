@@ -7,7 +7,7 @@
 
 mod error;
 
-use driveline::batch::{BatchEnv, INFO_LEN, StepOut};
+use driveline::batch::{BatchEnv, INFO_LEN, StepBuffers};
 use driveline::input::InputProfile;
 use driveline::integrator::Scheme;
 use driveline::model::{ModelKind, NX};
@@ -76,36 +76,18 @@ impl PyBatchEnv {
     fn step<'py>(&mut self, py: Python<'py>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
         let (n, d) = (self.inner.num_envs(), self.inner.obs_dim());
         let actions = actions.as_slice()?;
-        let same_step = self.inner.config().autoreset_mode == driveline::tasks::AutoresetMode::SameStep;
-        let mut obs = vec![0.0f32; n * d];
-        let mut reward = vec![0.0f64; n];
-        let mut terminated = vec![false; n];
-        let mut truncated = vec![false; n];
-        let mut info = vec![0.0f64; n * INFO_LEN];
-        let mut final_obs = if same_step { vec![0.0f32; n * d] } else { Vec::new() };
-        let mut final_mask = vec![false; if same_step { n } else { 0 }];
         let env = &mut self.inner;
-        py.detach(|| {
-            env.step(
-                actions,
-                StepOut {
-                    obs: &mut obs,
-                    reward: &mut reward,
-                    terminated: &mut terminated,
-                    truncated: &mut truncated,
-                    info: &mut info,
-                    final_obs: same_step.then_some((&mut final_obs[..], &mut final_mask[..])),
-                },
-            )
-        })
-        .map_err(env_err)?;
-        let finals = if same_step { Some((to_2d(py, final_obs, n, d)?, final_mask.into_pyarray(py))) } else { None };
+        let mut b = StepBuffers::for_env(env);
+        py.detach(|| env.step(actions, b.out())).map_err(env_err)?;
+        let same_step = !b.final_mask.is_empty();
+        let finals =
+            if same_step { Some((to_2d(py, b.final_obs, n, d)?, b.final_mask.into_pyarray(py))) } else { None };
         Ok((
-            to_2d(py, obs, n, d)?,
-            reward.into_pyarray(py),
-            terminated.into_pyarray(py),
-            truncated.into_pyarray(py),
-            to_2d(py, info, n, INFO_LEN)?,
+            to_2d(py, b.obs, n, d)?,
+            b.reward.into_pyarray(py),
+            b.terminated.into_pyarray(py),
+            b.truncated.into_pyarray(py),
+            to_2d(py, b.info, n, INFO_LEN)?,
             finals,
         ))
     }

@@ -39,7 +39,7 @@ pub mod proto {
 
 /// The types most callers need.
 pub mod prelude {
-    pub use crate::batch::{BatchEnv, EnvError, StepOut, Threads};
+    pub use crate::batch::{BatchEnv, EnvError, StepBuffers, StepOut, Threads};
     pub use crate::error::{InputError, ParamError, SimError};
     pub use crate::input::InputProfile;
     pub use crate::integrator::{Integrator, PiecewiseExact, Rk4, Scheme};

@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use driveline::batch::{BatchEnv, INFO_LEN, StepOut};
+use driveline::batch::{BatchEnv, StepBuffers};
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
 use driveline::service::{ServeOptions, serve_on};
@@ -47,58 +47,31 @@ fn action(k: usize, i: usize) -> f32 {
 
 struct Local {
     env: BatchEnv,
-    obs: Vec<f32>,
-    reward: Vec<f64>,
-    term: Vec<bool>,
-    trunc: Vec<bool>,
-    info: Vec<f64>,
-    final_obs: Vec<f32>,
-    final_mask: Vec<bool>,
+    out: StepBuffers,
 }
 
 impl Local {
     fn new(task: &str, n: usize, seed: u64, options: serde_json::Value) -> Self {
         let env = BatchEnv::new(task, n, Some(seed), &options, Some(1)).unwrap();
-        let d = env.obs_dim();
-        Self {
-            env,
-            obs: vec![0.0; n * d],
-            reward: vec![0.0; n],
-            term: vec![false; n],
-            trunc: vec![false; n],
-            info: vec![0.0; n * INFO_LEN],
-            final_obs: vec![0.0; n * d],
-            final_mask: vec![false; n],
-        }
+        let out = StepBuffers::for_env(&env);
+        Self { env, out }
     }
 
     fn step(&mut self, actions: &[f32]) {
-        let same = self.env.config().autoreset_mode == driveline::tasks::AutoresetMode::SameStep;
-        self.env
-            .step(
-                actions,
-                StepOut {
-                    obs: &mut self.obs,
-                    reward: &mut self.reward,
-                    terminated: &mut self.term,
-                    truncated: &mut self.trunc,
-                    info: &mut self.info,
-                    final_obs: same.then_some((&mut self.final_obs[..], &mut self.final_mask[..])),
-                },
-            )
-            .unwrap();
+        self.env.step(actions, self.out.out()).unwrap();
     }
 }
 
 fn assert_same(local: &Local, r: &pb::StepResponse, what: &str) {
-    assert_eq!(r.observations.as_ref().unwrap().data, local.obs, "{what}: observations");
-    assert_eq!(r.rewards, local.reward, "{what}: rewards");
-    assert_eq!(r.terminated, local.term, "{what}: terminated");
-    assert_eq!(r.truncated, local.trunc, "{what}: truncated");
-    assert_eq!(r.info.as_ref().unwrap().data, local.info, "{what}: info");
-    assert_eq!(r.final_mask, local.final_mask, "{what}: final mask");
-    if local.final_mask.iter().any(|m| *m) {
-        assert_eq!(r.final_observations.as_ref().unwrap().data, local.final_obs, "{what}: final obs");
+    let b = &local.out;
+    assert_eq!(r.observations.as_ref().unwrap().data, b.obs, "{what}: observations");
+    assert_eq!(r.rewards, b.reward, "{what}: rewards");
+    assert_eq!(r.terminated, b.terminated, "{what}: terminated");
+    assert_eq!(r.truncated, b.truncated, "{what}: truncated");
+    assert_eq!(r.info.as_ref().unwrap().data, b.info, "{what}: info");
+    assert_eq!(r.final_mask, b.final_mask, "{what}: final mask");
+    if b.final_mask.iter().any(|m| *m) {
+        assert_eq!(r.final_observations.as_ref().unwrap().data, b.final_obs, "{what}: final obs");
     }
 }
 

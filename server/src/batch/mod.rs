@@ -68,6 +68,51 @@ pub struct StepOut<'a> {
     pub final_obs: Option<(&'a mut [f32], &'a mut [bool])>,
 }
 
+/// Owned output buffers of one step, sized for a batch (what front ends hand back to callers).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StepBuffers {
+    /// Observations `N × obs_dim`.
+    pub obs: Vec<f32>,
+    pub reward: Vec<f64>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    /// Info values `N × INFO_LEN`.
+    pub info: Vec<f64>,
+    /// Same-step autoreset only (else empty): final observations and which rows hold one.
+    pub final_obs: Vec<f32>,
+    pub final_mask: Vec<bool>,
+}
+
+impl StepBuffers {
+    /// Zeroed buffers for `env`.
+    pub fn for_env(env: &BatchEnv) -> Self {
+        let (n, d) = (env.num_envs(), env.obs_dim());
+        let same = env.config().autoreset_mode == AutoresetMode::SameStep;
+        Self {
+            obs: vec![0.0; n * d],
+            reward: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            info: vec![0.0; n * INFO_LEN],
+            final_obs: vec![0.0; if same { n * d } else { 0 }],
+            final_mask: vec![false; if same { n } else { 0 }],
+        }
+    }
+
+    /// The buffers as a [`StepOut`].
+    pub fn out(&mut self) -> StepOut<'_> {
+        let finals = (!self.final_mask.is_empty()).then_some((&mut self.final_obs[..], &mut self.final_mask[..]));
+        StepOut {
+            obs: &mut self.obs,
+            reward: &mut self.reward,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+            info: &mut self.info,
+            final_obs: finals,
+        }
+    }
+}
+
 /// Per-instance episode data besides the plant state.
 #[derive(Clone, Debug)]
 struct Instance {

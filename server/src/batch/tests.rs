@@ -1,7 +1,7 @@
 use super::*;
 use serde_json::json;
 
-/// Output buffers for `n` instances of dimension `d`.
+/// Test buffers: the library's own, with the names the tests use.
 struct Bufs {
     obs: Vec<f32>,
     reward: Vec<f64>,
@@ -14,20 +14,20 @@ struct Bufs {
 
 impl Bufs {
     fn new(env: &BatchEnv) -> Self {
-        let (n, d) = (env.num_envs(), env.obs_dim());
+        let b = StepBuffers::for_env(env);
         Self {
-            obs: vec![0.0; n * d],
-            reward: vec![0.0; n],
-            term: vec![false; n],
-            trunc: vec![false; n],
-            info: vec![0.0; n * INFO_LEN],
-            final_obs: vec![f32::NAN; n * d],
-            final_mask: vec![false; n],
+            obs: b.obs,
+            reward: b.reward,
+            term: b.terminated,
+            trunc: b.truncated,
+            info: b.info,
+            final_obs: b.final_obs,
+            final_mask: b.final_mask,
         }
     }
 
     fn step(&mut self, env: &mut BatchEnv, actions: &[f32]) -> Result<(), EnvError> {
-        let same = env.config().autoreset_mode == AutoresetMode::SameStep;
+        let finals = (!self.final_mask.is_empty()).then_some((&mut self.final_obs[..], &mut self.final_mask[..]));
         env.step(
             actions,
             StepOut {
@@ -36,7 +36,7 @@ impl Bufs {
                 terminated: &mut self.term,
                 truncated: &mut self.trunc,
                 info: &mut self.info,
-                final_obs: if same { Some((&mut self.final_obs, &mut self.final_mask)) } else { None },
+                final_obs: finals,
             },
         )
     }

@@ -20,10 +20,10 @@ use self::convert::{config_to_json, double_tensor, input_from_proto, spec_to_pro
 pub use self::registry::Registry;
 pub use self::server::{ServeOptions, serve, serve_on, shutdown_signal};
 use self::status::{config_status, env_status, sim_status};
-use crate::batch::{INFO_LEN, StepOut};
+use crate::batch::{INFO_LEN, StepBuffers};
 use crate::proto as pb;
 use crate::proto::driveline_env_server::DrivelineEnv;
-use crate::tasks::{AutoresetMode, TaskConfig};
+use crate::tasks::TaskConfig;
 
 /// The service: shared state only.
 #[derive(Clone)]
@@ -62,34 +62,17 @@ fn step_batch(registry: &Registry, req: pb::StepRequest) -> Result<pb::StepRespo
     }
     let mut env = entry.lock();
     let d = env.obs_dim();
-    let same_step = env.config().autoreset_mode == AutoresetMode::SameStep;
-    let mut obs = vec![0.0f32; n * d];
-    let mut rewards = vec![0.0f64; n];
-    let mut terminated = vec![false; n];
-    let mut truncated = vec![false; n];
-    let mut info = vec![0.0f64; n * INFO_LEN];
-    let (mut final_obs, mut final_mask) =
-        if same_step { (vec![0.0f32; n * d], vec![false; n]) } else { (vec![], vec![]) };
-    env.step(
-        &actions.data,
-        StepOut {
-            obs: &mut obs,
-            reward: &mut rewards,
-            terminated: &mut terminated,
-            truncated: &mut truncated,
-            info: &mut info,
-            final_obs: same_step.then_some((&mut final_obs[..], &mut final_mask[..])),
-        },
-    )
-    .map_err(env_status)?;
+    let mut b = StepBuffers::for_env(&env);
+    env.step(&actions.data, b.out()).map_err(env_status)?;
+    let same_step = !b.final_mask.is_empty();
     Ok(pb::StepResponse {
-        observations: Some(tensor(obs, n, d)),
-        rewards,
-        terminated,
-        truncated,
-        info: Some(double_tensor(info, n, INFO_LEN)),
-        final_observations: same_step.then(|| tensor(final_obs, n, d)),
-        final_mask,
+        observations: Some(tensor(b.obs, n, d)),
+        rewards: b.reward,
+        terminated: b.terminated,
+        truncated: b.truncated,
+        info: Some(double_tensor(b.info, n, INFO_LEN)),
+        final_observations: same_step.then(|| tensor(b.final_obs, n, d)),
+        final_mask: b.final_mask,
     })
 }
 
