@@ -1,44 +1,16 @@
 use super::*;
 use serde_json::json;
 
-/// Test buffers: the library's own, with the names the tests use.
-struct Bufs {
-    obs: Vec<f32>,
-    reward: Vec<f64>,
-    term: Vec<bool>,
-    trunc: Vec<bool>,
-    info: Vec<f64>,
-    final_obs: Vec<f32>,
-    final_mask: Vec<bool>,
+type Bufs = StepBuffers;
+
+/// Steps `env` into `b` (the tests' shorthand).
+trait StepInto {
+    fn step(&mut self, env: &mut BatchEnv, actions: &[f32]) -> Result<(), EnvError>;
 }
 
-impl Bufs {
-    fn new(env: &BatchEnv) -> Self {
-        let b = StepBuffers::for_env(env);
-        Self {
-            obs: b.obs,
-            reward: b.reward,
-            term: b.terminated,
-            trunc: b.truncated,
-            info: b.info,
-            final_obs: b.final_obs,
-            final_mask: b.final_mask,
-        }
-    }
-
+impl StepInto for StepBuffers {
     fn step(&mut self, env: &mut BatchEnv, actions: &[f32]) -> Result<(), EnvError> {
-        let finals = (!self.final_mask.is_empty()).then_some((&mut self.final_obs[..], &mut self.final_mask[..]));
-        env.step(
-            actions,
-            StepOut {
-                obs: &mut self.obs,
-                reward: &mut self.reward,
-                terminated: &mut self.term,
-                truncated: &mut self.trunc,
-                info: &mut self.info,
-                final_obs: finals,
-            },
-        )
+        env.step(actions, self.out())
     }
 }
 
@@ -51,7 +23,7 @@ fn pass_through_actions(env: &BatchEnv, obs: &[f32]) -> Vec<f32> {
 /// A run of `steps` pass-through steps; returns (obs, reward) history.
 fn run(task: &str, n: usize, seed: u64, threads: usize, steps: usize, opts: Value) -> (Vec<f32>, Vec<f64>) {
     let mut env = BatchEnv::new(task, n, Some(seed), &opts, Some(threads)).unwrap();
-    let mut b = Bufs::new(&env);
+    let mut b = Bufs::for_env(&env);
     env.reset(None, None, &mut b.obs).unwrap();
     let (mut obs_hist, mut rew_hist) = (b.obs.clone(), Vec::new());
     for _ in 0..steps {
@@ -103,7 +75,7 @@ fn seeds_decide_the_episode() {
 fn observations_are_finite_and_in_bounds() {
     for task in crate::tasks::TASK_NAMES {
         let mut env = BatchEnv::new(task, 64, Some(1), &json!({"observe": "full"}), Some(2)).unwrap();
-        let mut b = Bufs::new(&env);
+        let mut b = Bufs::for_env(&env);
         env.reset(None, None, &mut b.obs).unwrap();
         let mut rng = Rng::new(9);
         for _ in 0..700 {
@@ -115,7 +87,7 @@ fn observations_are_finite_and_in_bounds() {
                 }
             }
             assert!(b.reward.iter().all(|r| r.is_finite() && *r <= 0.0));
-            assert!(!b.term.iter().any(|t| *t));
+            assert!(!b.terminated.iter().any(|t| *t));
         }
     }
 }
@@ -123,16 +95,16 @@ fn observations_are_finite_and_in_bounds() {
 #[test]
 fn next_step_autoreset() {
     let mut env = BatchEnv::new("TipIn-v0", 3, Some(2), &json!({"episode_seconds": 0.05}), Some(1)).unwrap();
-    let mut b = Bufs::new(&env);
+    let mut b = Bufs::for_env(&env);
     env.reset(None, None, &mut b.obs).unwrap();
     for k in 0..5 {
         b.step(&mut env, &[0.0; 3]).unwrap();
-        assert_eq!(b.trunc, vec![k == 4; 3]);
+        assert_eq!(b.truncated, vec![k == 4; 3]);
     }
     // The next step resets instead of stepping: reward 0, flags clear, a fresh episode.
     b.step(&mut env, &[0.0; 3]).unwrap();
     assert_eq!(b.reward, vec![0.0; 3]);
-    assert_eq!(b.trunc, vec![false; 3]);
+    assert_eq!(b.truncated, vec![false; 3]);
     assert!(env.inst.iter().all(|s| s.steps == 0 && !s.ended));
     b.step(&mut env, &[0.0; 3]).unwrap();
     assert!(env.inst.iter().all(|s| s.steps == 1));
@@ -148,13 +120,13 @@ fn same_step_autoreset_returns_final_observations() {
         Some(1),
     )
     .unwrap();
-    let mut b = Bufs::new(&env);
+    let mut b = Bufs::for_env(&env);
     env.reset(None, None, &mut b.obs).unwrap();
     b.step(&mut env, &[0.0; 2]).unwrap();
     b.step(&mut env, &[0.0; 2]).unwrap();
     let before = env.inst[0].clone();
     b.step(&mut env, &[0.0; 2]).unwrap();
-    assert_eq!(b.trunc, vec![true; 2]);
+    assert_eq!(b.truncated, vec![true; 2]);
     assert_eq!(b.final_mask, vec![true; 2]);
     assert!(b.reward.iter().all(|r| *r < 0.0));
     // Already reset: the returned observation is the new episode's first one.
@@ -168,11 +140,11 @@ fn disabled_autoreset_requires_a_masked_reset() {
     let mut env =
         BatchEnv::new("TipIn-v0", 2, Some(2), &json!({"episode_seconds": 0.02, "autoreset_mode": "disabled"}), Some(1))
             .unwrap();
-    let mut b = Bufs::new(&env);
+    let mut b = Bufs::for_env(&env);
     env.reset(None, None, &mut b.obs).unwrap();
     b.step(&mut env, &[0.0; 2]).unwrap();
     b.step(&mut env, &[0.0; 2]).unwrap();
-    assert_eq!(b.trunc, vec![true; 2]);
+    assert_eq!(b.truncated, vec![true; 2]);
     let e = b.step(&mut env, &[0.0; 2]).unwrap_err();
     assert!(e.to_string().contains("reset"), "{e}");
     let kept = b.obs.clone();
@@ -186,7 +158,7 @@ fn disabled_autoreset_requires_a_masked_reset() {
 #[test]
 fn bad_input_is_an_error_and_changes_nothing() {
     let mut env = BatchEnv::new("TipIn-v0", 4, Some(3), &Value::Null, Some(1)).unwrap();
-    let mut b = Bufs::new(&env);
+    let mut b = Bufs::for_env(&env);
     assert_eq!(b.step(&mut env, &[0.0; 4]).unwrap_err(), EnvError::NotReset);
     env.reset(None, None, &mut b.obs).unwrap();
     let snapshot = (env.state.clone(), env.last_obs.clone());
@@ -212,7 +184,7 @@ fn out_of_range_actions_are_clipped() {
     let (a, _) = run("TipIn-v0", 2, 4, 1, 0, Value::Null);
     let mut env1 = BatchEnv::new("TipIn-v0", 2, Some(4), &Value::Null, Some(1)).unwrap();
     let mut env2 = BatchEnv::new("TipIn-v0", 2, Some(4), &Value::Null, Some(1)).unwrap();
-    let (mut b1, mut b2) = (Bufs::new(&env1), Bufs::new(&env2));
+    let (mut b1, mut b2) = (Bufs::for_env(&env1), Bufs::for_env(&env2));
     env1.reset(None, None, &mut b1.obs).unwrap();
     env2.reset(None, None, &mut b2.obs).unwrap();
     assert_eq!(b1.obs, a);
@@ -227,7 +199,7 @@ fn out_of_range_actions_are_clipped() {
 #[test]
 fn tip_in_starts_in_equilibrium_and_reference_matches_rigid() {
     let mut env = BatchEnv::new("TipIn-v0", 8, Some(8), &Value::Null, Some(1)).unwrap();
-    let mut b = Bufs::new(&env);
+    let mut b = Bufs::for_env(&env);
     env.reset(None, None, &mut b.obs).unwrap();
     for i in 0..8 {
         let Scenario::TipIn(s) = env.inst[i].scenario else { panic!() };
@@ -246,7 +218,7 @@ fn pass_through_terms_are_balanced() {
         let n = 256;
         let mut env = BatchEnv::new(task, n, Some(0), &Value::Null, Some(2)).unwrap();
         let steps = env.config().episode_steps();
-        let mut b = Bufs::new(&env);
+        let mut b = Bufs::for_env(&env);
         env.reset(None, None, &mut b.obs).unwrap();
         let mut sums = [0.0; 3];
         for _ in 0..steps {
@@ -271,20 +243,20 @@ fn pass_through_terms_are_balanced() {
 #[test]
 fn divergence_terminates_without_nan_observations() {
     let mut env = BatchEnv::new("TipIn-v0", 3, Some(1), &Value::Null, Some(1)).unwrap();
-    let mut b = Bufs::new(&env);
+    let mut b = Bufs::for_env(&env);
     env.reset(None, None, &mut b.obs).unwrap();
     b.step(&mut env, &[0.0; 3]).unwrap();
     let before = b.obs.clone();
     // Corrupt instance 1's plant state, as a numerical blow-up would.
     env.state[slot(1, idx::SHAFT_TWIST)] = f64::NAN;
     b.step(&mut env, &[0.0; 3]).unwrap();
-    assert_eq!(b.term, vec![false, true, false]);
+    assert_eq!(b.terminated, vec![false, true, false]);
     assert_eq!(b.info[INFO_LEN + INFO_LEN - 1], 1.0, "diverged flag");
     assert_eq!(b.reward[1], 0.0);
     assert!(b.obs.iter().all(|v| v.is_finite()));
     assert_eq!(&b.obs[7..14], &before[7..14], "the last finite observation is returned");
     // Next-step autoreset starts a fresh, finite episode; the other instances never noticed.
     b.step(&mut env, &[0.0; 3]).unwrap();
-    assert!(!b.term.iter().any(|t| *t));
+    assert!(!b.terminated.iter().any(|t| *t));
     assert!(env.state.iter().all(|v| v.is_finite()));
 }
