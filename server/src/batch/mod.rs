@@ -161,6 +161,9 @@ pub struct BatchEnv {
     pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
     started: bool,
+    /// Integration substeps per control period and their length [s].
+    n_sub: usize,
+    h: f64,
 }
 
 /// Where a batch runs its parallel chunks.
@@ -238,6 +241,8 @@ impl BatchEnv {
             pool,
             threads,
             started: false,
+            n_sub,
+            h,
         })
     }
 
@@ -279,8 +284,8 @@ impl BatchEnv {
             shared: &self.shared,
             nominal_rigid: self.nominal_rigid,
             channels: &self.channels,
-            n_sub: 0,
-            h: 0.0,
+            n_sub: self.n_sub,
+            h: self.h,
         };
         for i in 0..n {
             if mask.is_none_or(|m| m[i]) {
@@ -320,14 +325,13 @@ impl BatchEnv {
                 return Err(EnvError::NeedsReset(i));
             }
         }
-        let n_sub = crate::integrator::substeps(self.cfg.control_period, self.cfg.substep);
         let ctx = Ctx {
             cfg: &self.cfg,
             shared: &self.shared,
             nominal_rigid: self.nominal_rigid,
             channels: &self.channels,
-            n_sub,
-            h: self.cfg.control_period / n_sub as f64,
+            n_sub: self.n_sub,
+            h: self.h,
         };
         // Chunks of whole blocks: about one per thread, none for small batches.
         let blocks = n.div_ceil(LANES);
