@@ -73,6 +73,23 @@ def test_parity_with_in_process(server: str, task: str, mode: str, stream: bool)
     remote.close()
 
 
+@pytest.mark.parametrize("task", ["TipIn-v0", "SpeedTrackingRobust-v0"])
+def test_compensated_parity_with_in_process(server: str, task: str) -> None:
+    opts = {"episode_seconds": 0.3, "compensator": True, "omega_b": 35.0}
+    local = DrivelineVectorEnv(task, 5, **opts)
+    remote = DrivelineVectorEnv(task, 5, backend=f"grpc://{server}", **opts)
+    assert remote.spec_dict == local.spec_dict
+    assert local.config["compensator"] is True and remote.config["compensator"] is True
+    assert remote.config["omega_b"] == 35.0
+    for x, y in zip(run(local, 40, 3), run(remote, 40, 3), strict=True):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="compensator"):
+        DrivelineVectorEnv(task, 2, backend=f"grpc://{server}", compensator="yes")
+    with pytest.raises(ValueError, match="omega_b"):
+        DrivelineVectorEnv(task, 2, backend=f"grpc://{server}", compensator=True, omega_b=-1.0)
+    remote.close()
+
+
 def test_gym_make_and_sb3_over_grpc(server: str) -> None:
     env = gym.make("driveline_env/TipInRobust-v0", backend=f"grpc://{server}")
     here = gym.make("driveline_env/TipInRobust-v0")

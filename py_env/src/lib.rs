@@ -194,7 +194,7 @@ fn params_from_json(text: &str) -> PyResult<DrivelineParams> {
 // One argument per Python keyword argument of `driveline_env.simulate`.
 #[allow(clippy::too_many_arguments)]
 #[pyfunction]
-#[pyo3(signature = (input, duration=5.0, rate=1000.0, linear=false, params="{}", scheme="exact", substep=None))]
+#[pyo3(signature = (input, duration=5.0, rate=1000.0, linear=false, params="{}", scheme="exact", substep=None, compensator=false, omega_b=None, torque_limits=None))]
 fn simulate<'py>(
     py: Python<'py>,
     input: &str,
@@ -204,6 +204,9 @@ fn simulate<'py>(
     params: &str,
     scheme: &str,
     substep: Option<f64>,
+    compensator: bool,
+    omega_b: Option<f64>,
+    torque_limits: Option<(f64, f64)>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let profile = input_from_json(&parse_json("input", input)?)?;
     let scheme = match scheme {
@@ -221,6 +224,8 @@ fn simulate<'py>(
         rate,
         scheme,
         initial: None,
+        compensator: compensator_config(compensator, omega_b, torque_limits)?,
+        torque_limits,
     };
     let traj = py.detach(|| driveline::sim::simulate(&cfg, &profile)).map_err(sim_err)?;
     let d = PyDict::new(py);
@@ -228,6 +233,25 @@ fn simulate<'py>(
         d.set_item(*name, traj.column(name).unwrap_or_default().into_pyarray(py))?;
     }
     Ok(d)
+}
+
+/// The compensator of `simulate(compensator=True, omega_b=..., torque_limits=...)`.
+fn compensator_config(
+    on: bool,
+    omega_b: Option<f64>,
+    limits: Option<(f64, f64)>,
+) -> PyResult<Option<driveline::compensator::CompensatorConfig>> {
+    use driveline::compensator::CompensatorConfig;
+    if !on {
+        if omega_b.is_some() {
+            return Err(PyValueError::new_err("omega_b= needs compensator=True"));
+        }
+        return Ok(None);
+    }
+    let d = CompensatorConfig::default();
+    CompensatorConfig::new(omega_b.unwrap_or(d.omega_b), limits.unwrap_or(d.limits))
+        .map(Some)
+        .map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
 fn input_from_json(v: &Value) -> PyResult<InputProfile> {
@@ -354,6 +378,64 @@ fn parametric_frf<'py>(
     Ok((to_2d(py, re, n, m)?, to_2d(py, im, n, m)?))
 }
 
+/// The paper's input grid: `levels³` tuples (amplitude [N·m], ζ, ωn [rad/s]).
+#[pyfunction]
+#[pyo3(signature = (levels=3))]
+fn paper_inputs(levels: usize) -> PyResult<Vec<(f64, f64, f64)>> {
+    if levels == 0 || levels > 100 {
+        return Err(PyValueError::new_err(format!("levels must be in 1..=100, got {levels}")));
+    }
+    Ok(driveline::templates::paper_inputs(levels))
+}
+
+/// Identified FRFs command → `output` for each input `(amplitude, ζ, ωn)` (filtered steps from
+/// rest), in parallel; returns (real, imaginary) parts, shape (inputs, frequencies).
+// One argument per keyword of `driveline_env.ident.identified_templates`.
+#[allow(clippy::too_many_arguments)]
+#[pyfunction]
+#[pyo3(signature = (omegas, inputs, linear=false, compensator=false, omega_b=None, params="{}", output="wheel_speed", fs=50.0, samples=2500, nfft=4096, method="difference", torque_limits=None))]
+fn identified_frf<'py>(
+    py: Python<'py>,
+    omegas: PyReadonlyArray1<'py, f64>,
+    inputs: Vec<(f64, f64, f64)>,
+    linear: bool,
+    compensator: bool,
+    omega_b: Option<f64>,
+    params: &str,
+    output: &str,
+    fs: f64,
+    samples: usize,
+    nfft: usize,
+    method: &str,
+    torque_limits: Option<(f64, f64)>,
+) -> PyResult<ComplexMatrix<'py>> {
+    use driveline::templates::{IdentSettings, Output};
+    let base = params_from_json(params)?;
+    let output = Output::parse(output).ok_or_else(|| {
+        PyValueError::new_err(format!("output must be wheel_speed, vehicle_speed or accel, got {output:?}"))
+    })?;
+    let method = driveline::ident::FrfMethod::parse(method).ok_or_else(|| {
+        PyValueError::new_err(format!("method must be \"difference\" or \"paper_hann\", got {method:?}"))
+    })?;
+    if linear && compensator {
+        return Err(PyValueError::new_err("the compensator drives the nonlinear plant: linear=True excludes it"));
+    }
+    if inputs.is_empty() || inputs.len() > 100_000 {
+        return Err(PyValueError::new_err(format!("need 1..=100000 inputs, got {}", inputs.len())));
+    }
+    let comp = compensator_config(compensator, omega_b, torque_limits)?;
+    let settings = IdentSettings { fs, samples, nfft, method, output, torque_limits };
+    let kind = if linear { ModelKind::Linear } else { ModelKind::Nonlinear };
+    let w = omegas.as_slice()?;
+    let set = py
+        .detach(|| driveline::templates::identified_responses(&base, kind, comp, &inputs, w, &settings))
+        .map_err(PyValueError::new_err)?;
+    let (n, m) = (set.len(), w.len());
+    let re: Vec<f64> = set.iter().flat_map(|r| r.iter().map(|c| c.re)).collect();
+    let im: Vec<f64> = set.iter().flat_map(|r| r.iter().map(|c| c.im)).collect();
+    Ok((to_2d(py, re, n, m)?, to_2d(py, im, n, m)?))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBatchEnv>()?;
@@ -365,6 +447,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(frf, m)?)?;
     m.add_function(wrap_pyfunction!(template_metrics, m)?)?;
     m.add_function(wrap_pyfunction!(parametric_frf, m)?)?;
+    m.add_function(wrap_pyfunction!(paper_inputs, m)?)?;
+    m.add_function(wrap_pyfunction!(identified_frf, m)?)?;
+    m.add("DEFAULT_OMEGA_B", driveline::compensator::DEFAULT_OMEGA_B)?;
+    m.add("TORQUE_LIMITS", driveline::tasks::TORQUE_LIMITS)?;
     m.add("STATE_NAMES", driveline::tasks::STATE_CHANNELS.iter().map(|c| c.name).collect::<Vec<_>>())?;
     m.add("COLUMNS", COLUMNS.iter().map(|c| c.0).collect::<Vec<_>>())?;
     m.add("OPTION_NAMES", driveline::tasks::OPTION_NAMES.to_vec())?;

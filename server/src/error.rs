@@ -21,6 +21,8 @@ pub enum ParamError {
     Syntax(String),
     #[error("cannot read parameter file {path}: {message}")]
     Io { path: String, message: String },
+    #[error("compensator {name}: {message}")]
+    Compensator { name: &'static str, message: String },
 }
 
 /// An input time series that cannot be used, naming the line.

@@ -24,6 +24,14 @@ pub enum FrfMethod {
 }
 
 impl FrfMethod {
+    /// The name [`FrfMethod::parse`] reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Difference => "difference",
+            Self::PaperHann => "paper_hann",
+        }
+    }
+
     /// Parses `difference` or `paper_hann`.
     pub fn parse(s: &str) -> Option<Self> {
         match s {

@@ -8,6 +8,7 @@
 
 pub mod batch;
 pub mod cases;
+pub mod compensator;
 pub mod error;
 pub mod ident;
 pub mod input;

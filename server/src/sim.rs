@@ -3,6 +3,7 @@
 
 use std::fmt::Write as _;
 
+use crate::compensator::{Compensator, CompensatorConfig};
 use crate::error::SimError;
 use crate::input::InputProfile;
 use crate::integrator::{Integrator, Scheme};
@@ -24,6 +25,11 @@ pub struct SimConfig {
     pub scheme: Scheme,
     /// Initial state (default: rest, all twists and speeds zero).
     pub initial: Option<State>,
+    /// Drive the plant through the inverse-simulation compensator (the input is its command).
+    pub compensator: Option<CompensatorConfig>,
+    /// Engine torque limits [N·m]: the input is clipped into them (default: none; with the
+    /// compensator its own limits also clip its output).
+    pub torque_limits: Option<(f64, f64)>,
 }
 
 impl Default for SimConfig {
@@ -35,6 +41,8 @@ impl Default for SimConfig {
             rate: 1000.0,
             scheme: Scheme::default(),
             initial: None,
+            compensator: None,
+            torque_limits: None,
         }
     }
 }
@@ -55,6 +63,7 @@ pub const COLUMNS: &[(&str, &str)] = &[
     ("shaft_twist", "rad"),
     ("shaft_torque", "N*m"),
     ("accel_rigid", "m/s^2"),
+    ("command", "N*m"),
 ];
 
 /// A sampled trajectory: one row per output sample, columns as in [`COLUMNS`].
@@ -86,7 +95,7 @@ impl Trajectory {
         &self.data[i * COLUMNS.len()..(i + 1) * COLUMNS.len()]
     }
 
-    fn push(&mut self, t: f64, te: f64, model: &Driveline, x: &State, accel_rigid: f64) {
+    fn push(&mut self, t: f64, command: f64, te: f64, model: &Driveline, x: &State, accel_rigid: f64) {
         let out = model.outputs(x);
         self.data.extend_from_slice(&[
             t,
@@ -103,6 +112,7 @@ impl Trajectory {
             x[idx::SHAFT_TWIST],
             out.shaft_torque,
             accel_rigid,
+            command,
         ]);
     }
 
@@ -155,16 +165,29 @@ pub fn simulate(config: &SimConfig, input: &InputProfile) -> Result<Trajectory, 
         return Err(opt("substep", "must be a finite time > 0 s"));
     }
     input.validate()?;
+    if config.compensator.is_some() && config.kind == ModelKind::Linear {
+        return Err(opt("compensator", "drives the nonlinear plant; it cannot be combined with the linear twin"));
+    }
+    if let Some((lo, hi)) = config.torque_limits {
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(opt("torque_limits", "need finite limits with min < max"));
+        }
+    }
     let model = Driveline::new(config.params, config.kind)?;
     let period = 1.0 / config.rate;
     // A substep that divides the output period keeps every piece on the precomputed fast path.
     let scheme = config.scheme.with_substep(period / crate::integrator::substeps(period, h) as f64);
     let integrator = scheme.build(model);
-    run(integrator.as_ref(), &RigidDriveline::of(&model), config, input, samples)
+    let compensator = match config.compensator {
+        Some(c) => Some(Compensator::new(config.params, c, scheme.substep())?),
+        None => None,
+    };
+    run(integrator.as_ref(), compensator.as_ref(), &RigidDriveline::of(&model), config, input, samples)
 }
 
 fn run(
     integrator: &dyn Integrator,
+    compensator: Option<&Compensator>,
     rigid: &RigidDriveline,
     config: &SimConfig,
     input: &InputProfile,
@@ -179,8 +202,16 @@ fn run(
     let breaks = input.breakpoints(config.duration + 1.0 / config.rate);
     let mut next_break = 0;
     let mut traj = Trajectory { data: Vec::with_capacity(samples * COLUMNS.len()) };
+    let mut comp = compensator.map(|c| (c, c.start(&x)));
+    let command = |t: f64| {
+        let u = input.value(t);
+        let u = config.torque_limits.map_or(u, |(lo, hi)| u.clamp(lo, hi));
+        compensator.map_or(u, |c| c.command(u))
+    };
     let mut t = 0.0;
-    traj.push(t, input.value(t), model, &x, rigid.accel(w_rigid, input.value(t)));
+    let u0 = command(t);
+    let mut te_last = comp.as_ref().map_or(u0, |(c, s)| c.torque(s, u0));
+    traj.push(t, u0, te_last, model, &x, rigid.accel(w_rigid, u0));
     for k in 1..samples {
         let t_end = k as f64 / config.rate;
         // Cut the sample interval at input breakpoints and hold the midpoint torque on each piece
@@ -193,9 +224,24 @@ fn run(
                 Some(&b) if b < t_end => b,
                 _ => t_end,
             };
-            let te = input.value(0.5 * (t + piece_end));
-            integrator.advance(&mut x, piece_end - t, te);
-            rigid.advance(&mut w_rigid, piece_end - t, te);
+            let u = command(0.5 * (t + piece_end));
+            match comp.as_mut() {
+                // The compensator is updated every substep: its output is held for one substep.
+                Some((c, s)) => {
+                    let n = crate::integrator::substeps(piece_end - t, c.substep());
+                    let hs = (piece_end - t) / n as f64;
+                    for _ in 0..n {
+                        te_last = c.torque(s, u);
+                        integrator.advance(&mut x, hs, te_last);
+                        c.advance(s, hs, u, te_last);
+                    }
+                }
+                None => {
+                    te_last = u;
+                    integrator.advance(&mut x, piece_end - t, u);
+                }
+            }
+            rigid.advance(&mut w_rigid, piece_end - t, u);
             t = piece_end;
             if piece_end >= t_end {
                 break;
@@ -206,8 +252,9 @@ fn run(
         if !x.iter().all(|v| v.is_finite()) {
             return Err(SimError::Diverged { t });
         }
-        let te = input.value(t);
-        traj.push(t, te, model, &x, rigid.accel(w_rigid, te));
+        let u = command(t);
+        let te = if comp.is_some() { te_last } else { u };
+        traj.push(t, u, te, model, &x, rigid.accel(w_rigid, u));
     }
     Ok(traj)
 }

@@ -11,7 +11,8 @@ pub enum Plane {
     #[default]
     Complex,
     /// Nichols chart: phase [degrees] × magnitude [dB], scaled 1° ↔ 1 dB. Phases are unwrapped
-    /// to within ±180° of the template's first point, so a template straddling −180° stays whole.
+    /// to within ±180° of the template's circular mean phase (taken in (−360°, 0°]), so a template
+    /// straddling −180° stays whole.
     Nichols,
 }
 
@@ -31,18 +32,21 @@ pub fn to_plane(points: &[Complex<f64>], plane: Plane) -> Vec<(f64, f64)> {
     match plane {
         Plane::Complex => points.iter().map(|p| (p.re, p.im)).collect(),
         Plane::Nichols => {
-            let mut out = Vec::with_capacity(points.len());
-            let mut first: Option<f64> = None;
-            for p in points.iter().filter(|p| p.norm() > 0.0 && p.norm().is_finite()) {
-                let mut phase = p.arg().to_degrees();
-                if let Some(f) = first {
-                    phase -= 360.0 * ((phase - f) / 360.0).round();
-                } else {
-                    first = Some(phase);
-                }
-                out.push((phase, 20.0 * p.norm().log10()));
+            let kept: Vec<&Complex<f64>> = points.iter().filter(|p| p.norm() > 0.0 && p.norm().is_finite()).collect();
+            // Unwrap around the set's circular mean phase, itself put in (−360°, 0°]: a template
+            // is a cluster, and the mean keeps it whole wherever it sits relative to ±180°.
+            let (sx, sy) = kept.iter().fold((0.0, 0.0), |(x, y), p| (x + p.re / p.norm(), y + p.im / p.norm()));
+            let mut mean = sy.atan2(sx).to_degrees();
+            if mean > 0.0 {
+                mean -= 360.0;
             }
-            out
+            kept.iter()
+                .map(|p| {
+                    let mut phase = p.arg().to_degrees();
+                    phase -= 360.0 * ((phase - mean) / 360.0).round();
+                    (phase, 20.0 * p.norm().log10())
+                })
+                .collect()
         }
     }
 }
@@ -157,6 +161,15 @@ pub enum Output {
 }
 
 impl Output {
+    /// The name [`Output::parse`] reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::WheelSpeed => "wheel_speed",
+            Self::VehicleSpeed => "vehicle_speed",
+            Self::Accel => "accel",
+        }
+    }
+
     /// Parses `wheel_speed`, `vehicle_speed` or `accel`.
     pub fn parse(s: &str) -> Option<Self> {
         match s {
@@ -222,6 +235,102 @@ pub fn parametric_responses(
         out.push(row);
     }
     Ok(out)
+}
+
+/// The paper's typical-input ranges (section V): step amplitude [N·m], ζ, ωn [rad/s].
+pub const PAPER_INPUT_RANGES: [(f64, f64); 3] = [(100.0, 400.0), (0.5912, 1.2), (2.6667, 3.3832)];
+
+/// The paper's input set on a grid: `levels` equally spaced values of each of amplitude, ζ and ωn
+/// (`levels³` inputs `(amplitude, ζ, ωn)`, amplitude slowest; `levels = 1`: the midpoints).
+pub fn paper_inputs(levels: usize) -> Vec<(f64, f64, f64)> {
+    let axis = |(lo, hi): (f64, f64)| -> Vec<f64> {
+        if levels <= 1 {
+            vec![0.5 * (lo + hi)]
+        } else {
+            (0..levels).map(|k| lo + (hi - lo) * k as f64 / (levels - 1) as f64).collect()
+        }
+    };
+    let [a, z, w] = PAPER_INPUT_RANGES.map(axis);
+    let mut out = Vec::with_capacity(a.len() * z.len() * w.len());
+    for &amp in &a {
+        for &zeta in &z {
+            for &omega_n in &w {
+                out.push((amp, zeta, omega_n));
+            }
+        }
+    }
+    out
+}
+
+/// How identification records are made and estimated.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IdentSettings {
+    /// Sampling rate [Hz] (paper: 50).
+    pub fs: f64,
+    /// Samples per record (paper: 2500).
+    pub samples: usize,
+    /// DFT length of the paper's recipe (paper: 4096).
+    pub nfft: usize,
+    pub method: crate::ident::FrfMethod,
+    pub output: Output,
+    /// Engine torque limits the command is clipped into (and the compensator's output).
+    pub torque_limits: Option<(f64, f64)>,
+}
+
+impl Default for IdentSettings {
+    fn default() -> Self {
+        Self {
+            fs: 50.0,
+            samples: 2500,
+            nfft: 4096,
+            method: crate::ident::FrfMethod::Difference,
+            output: Output::WheelSpeed,
+            torque_limits: Some(crate::tasks::TORQUE_LIMITS),
+        }
+    }
+}
+
+/// Template points by identification: for each input `(amplitude, ζ, ωn)` the plant (`kind`,
+/// optionally behind the compensator) is simulated from rest, sampled at `fs`, and the response
+/// command → output is estimated at `omegas` [rad/s]. Returns `[input][frequency]`; inputs run in
+/// parallel.
+pub fn identified_responses(
+    params: &crate::params::DrivelineParams,
+    kind: crate::model::ModelKind,
+    compensator: Option<crate::compensator::CompensatorConfig>,
+    inputs: &[(f64, f64, f64)],
+    omegas: &[f64],
+    settings: &IdentSettings,
+) -> Result<Vec<Vec<Complex<f64>>>, String> {
+    use rayon::prelude::*;
+
+    use crate::input::InputProfile;
+    use crate::sim::{SimConfig, simulate};
+    if settings.samples < 4 || settings.samples > 10_000_000 {
+        return Err(format!("samples must be in 4..=10000000, got {}", settings.samples));
+    }
+    if !(settings.fs.is_finite() && settings.fs > 0.0) {
+        return Err(format!("fs must be a finite rate > 0 Hz, got {}", settings.fs));
+    }
+    let column = settings.output.name();
+    let cfg = SimConfig {
+        params: *params,
+        kind,
+        duration: (settings.samples - 1) as f64 / settings.fs,
+        rate: settings.fs,
+        compensator,
+        torque_limits: settings.torque_limits,
+        ..Default::default()
+    };
+    inputs
+        .par_iter()
+        .map(|&(to, zeta, omega_n)| {
+            let input = InputProfile::Filtered { from: 0.0, to, onset: 0.0, zeta, omega_n };
+            let tr = simulate(&cfg, &input).map_err(|e| e.to_string())?;
+            let (u, y) = (tr.column("command").unwrap_or_default(), tr.column(column).unwrap_or_default());
+            crate::ident::frf(&u, &y, settings.fs, omegas, settings.nfft, settings.method).map_err(|e| e.to_string())
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -166,3 +166,48 @@ fn paper_command_writes_figures_and_table() {
         assert!(dir.join(f).exists(), "{f}");
     }
 }
+
+#[test]
+fn simulate_through_the_compensator() {
+    let out = driveline(&["simulate", "--step", "150", "--duration", "1", "--rate", "200", "--compensator"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let (te, cmd) =
+        (header.iter().position(|c| *c == "te").unwrap(), header.iter().position(|c| *c == "command").unwrap());
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert!(rows.iter().all(|r| r[cmd] == 150.0));
+    assert!(rows.iter().all(|r| (-100.0..=400.0).contains(&r[te])));
+    assert!(rows.iter().any(|r| (r[te] - 150.0).abs() > 50.0), "the compensator shapes the torque");
+    assert_fails(&driveline(&["simulate", "--step", "1", "--omega-b", "30"]), &["--compensator"]);
+    assert_fails(&driveline(&["simulate", "--step", "1", "--compensator", "--linear"]), &["--linear"]);
+    assert_fails(&driveline(&["simulate", "--step", "1", "--compensator", "--omega-b", "-3"]), &["omega_b"]);
+    assert_fails(&driveline(&["simulate", "--step", "1", "--torque-limits", "5,1"]), &["torque_limits"]);
+}
+
+#[test]
+fn identify_and_compensator_write_their_results() {
+    let dir = std::env::temp_dir().join(format!("driveline-identify-{}", std::process::id()));
+    let d = dir.to_str().unwrap();
+    let out = driveline(&["identify", "--out", d, "--levels", "2", "--freqs", "1,5,12"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("templates.json")).unwrap()).unwrap();
+    let freqs = json["frequencies"].as_array().unwrap();
+    assert_eq!(freqs.len(), 3);
+    assert_eq!(json["inputs"].as_array().unwrap().len(), 8);
+    for f in freqs {
+        assert_eq!(f["compensated"].as_array().unwrap().len(), 8);
+        assert!(f["nichols"]["area_on"].as_f64().unwrap() < f["nichols"]["area_off"].as_f64().unwrap());
+    }
+    let png = std::fs::read(dir.join("templates_fig9.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(std::fs::read_to_string(dir.join("templates.md")).unwrap().contains("area reduction"));
+    assert_fails(&driveline(&["identify", "--out", d, "--output", "torque"]), &["--output"]);
+    assert_fails(&driveline(&["identify", "--out", d, "--freqs", "500"]), &["Nyquist"]);
+    let out = driveline(&["compensator", "--out", d, "--scan", "40"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let md = std::fs::read_to_string(dir.join("compensator.md")).unwrap();
+    assert!(md.contains("step 400 N·m") && md.contains("ωb scan"), "{md}");
+}

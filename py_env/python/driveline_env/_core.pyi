@@ -78,6 +78,9 @@ def simulate(
     params: str = "{}",
     scheme: str = "exact",
     substep: float | None = None,
+    compensator: bool = False,
+    omega_b: float | None = None,
+    torque_limits: tuple[float, float] | None = None,
 ) -> dict[str, npt.NDArray[np.float64]]:
     """Open-loop simulation from rest; ``input`` is a JSON object describing the torque profile."""
 
@@ -104,3 +107,27 @@ def parametric_frf(
     output: str = "wheel_speed",
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Exact linear-twin FRFs over a parameter-factor grid; (real, imaginary), shape (plants, frequencies)."""
+
+def paper_inputs(levels: int = 3) -> list[tuple[float, float, float]]:
+    """The paper's input grid: ``levels**3`` tuples (amplitude [N·m], ζ, ωn [rad/s])."""
+
+def identified_frf(
+    omegas: npt.NDArray[np.float64],
+    inputs: list[tuple[float, float, float]],
+    linear: bool = False,
+    compensator: bool = False,
+    omega_b: float | None = None,
+    params: str = "{}",
+    output: str = "wheel_speed",
+    fs: float = 50.0,
+    samples: int = 2500,
+    nfft: int = 4096,
+    method: str = "difference",
+    torque_limits: tuple[float, float] | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Identified responses command → output per input, as (real, imaginary) parts."""
+
+DEFAULT_OMEGA_B: float
+"""The compensator's default filter break frequency [rad/s]."""
+TORQUE_LIMITS: tuple[float, float]
+"""Engine torque limits [N·m] of the tasks and the compensator."""

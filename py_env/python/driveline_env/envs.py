@@ -17,6 +17,8 @@ option                    meaning (default)
 ``observe``               ``"default"`` or ``"full"`` (adds the true plant state)
 ``autoreset_mode``        vector env only: ``"next_step"`` (default), ``"same_step"``, ``"disabled"``
 ``substep``               integration substep [s] (0.001)
+``compensator``           ``True``: actions command the inverse-simulation compensator (False)
+``omega_b``               the compensator's filter break frequency [rad/s] (40)
 ========================  =============================================================
 """
 

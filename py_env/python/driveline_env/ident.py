@@ -5,12 +5,14 @@
 at one frequency). The loops run in Rust.
 
 Planes: ``"complex"`` (real × imaginary part of the response) or ``"nichols"`` (phase in degrees
-× magnitude in dB, scaled 1° ↔ 1 dB; phases unwrapped to within ±180° of the first point).
+× magnitude in dB, scaled 1° ↔ 1 dB; phases unwrapped to within ±180° of the template's circular mean
+phase, taken in (−360°, 0°]).
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -97,14 +99,18 @@ def parametric_templates(
 #: The paper's typical-input ranges (section V): step amplitude [N·m], ζ, ωn [rad/s].
 PAPER_INPUT_RANGES = {"amplitude": (100.0, 400.0), "zeta": (0.5912, 1.2), "omega_n": (2.6667, 3.3832)}
 
+#: Engine torque limits [N·m]: the identification commands are clipped into them, and the
+#: compensator's output too.
+TORQUE_LIMITS = tuple(_core.TORQUE_LIMITS)
+
 
 def paper_inputs(levels: int = 3) -> list[tuple[float, float, float]]:
     """The paper's input set on a grid: ``levels`` equally spaced values of each of amplitude,
-    ζ and ωn (``levels**3`` inputs: steps through ωn²/(s²+2ζωn s+ωn²))."""
-    if levels < 1:
-        raise ValueError(f"levels must be at least 1, got {levels}")
-    axes = [np.linspace(lo, hi, levels) if levels > 1 else [(lo + hi) / 2] for lo, hi in PAPER_INPUT_RANGES.values()]
-    return [(float(a), float(z), float(w)) for a in axes[0] for z in axes[1] for w in axes[2]]
+    ζ and ωn (``levels**3`` inputs: steps through ωn²/(s²+2ζωn s+ωn²)), amplitude slowest."""
+    try:
+        return [tuple(x) for x in _core.paper_inputs(int(levels))]
+    except ValueError as e:
+        raise ValueError(str(e)) from None
 
 
 def identified_templates(
@@ -112,27 +118,111 @@ def identified_templates(
     inputs: list[tuple[float, float, float]] | None = None,
     *,
     linear: bool = False,
+    compensator: bool = False,
+    omega_b: float | None = None,
     params: dict[str, float] | None = None,
     output: str = "wheel_speed",
     fs: float = 50.0,
     samples: int = 2500,
+    nfft: int = 4096,
     method: str = "difference",
+    torque_limits: tuple[float, float] | None = TORQUE_LIMITS,
 ) -> np.ndarray:
     """Template points by identification: for each input ``(amplitude, ζ, ωn)`` (default
-    ``paper_inputs()``), simulate the plant from rest (``linear=True``: the linear twin) sampled at
-    ``fs`` [Hz] for ``samples`` samples and estimate the response engine torque → ``output``
-    (a column of ``driveline simulate``, e.g. ``"wheel_speed"``). Returns a complex array of shape
-    (inputs, len(freqs)); column ``k`` is the template at ``freqs[k]``."""
-    from driveline_env.sim import simulate
+    ``paper_inputs()``), simulate the plant from rest (``linear=True``: the linear twin;
+    ``compensator=True``: the nonlinear plant behind the inverse-simulation compensator) sampled at
+    ``fs`` [Hz] for ``samples`` samples, and estimate the response engine-torque command →
+    ``output`` (``"wheel_speed"``, ``"vehicle_speed"`` or ``"accel"``). The command is clipped into
+    ``torque_limits`` (``None``: unlimited, not with the compensator). Returns a complex array of
+    shape (inputs, len(freqs)); column ``k`` is the template at ``freqs[k]``. Runs in Rust, the
+    inputs in parallel."""
+    inputs = paper_inputs() if inputs is None else [tuple(map(float, i)) for i in inputs]
+    lim = None if torque_limits is None else (float(torque_limits[0]), float(torque_limits[1]))
+    re, im = _core.identified_frf(
+        _vector("freqs", freqs),
+        inputs,
+        linear=bool(linear),
+        compensator=bool(compensator),
+        omega_b=None if omega_b is None else float(omega_b),
+        params=json.dumps(params or {}),
+        output=output,
+        fs=float(fs),
+        samples=int(samples),
+        nfft=int(nfft),
+        method=method,
+        torque_limits=lim,
+    )
+    return re + 1j * im
 
-    inputs = paper_inputs() if inputs is None else inputs
+
+@dataclass(frozen=True)
+class Templates:
+    """QFT templates of the plant without and with the compensator at each design frequency.
+
+    ``plant[:, k]`` and ``compensated[:, k]`` are the template points (complex responses) at
+    ``freqs[k]``; rows follow ``inputs`` (then the parametric plants, if included).
+    """
+
+    freqs: np.ndarray
+    plant: np.ndarray
+    compensated: np.ndarray
+    inputs: list[tuple[float, float, float]]
+    output: str
+    omega_b: float
+
+    def sizes(self, plane: str = "nichols") -> list[dict[str, float]]:
+        """Per frequency: area and covering radius without (``*_off``) and with (``*_on``) the
+        compensator in ``plane``, and their reductions in %."""
+        out = []
+        for k, w in enumerate(self.freqs):
+            a0, a1 = template_area(self.plant[:, k], plane), template_area(self.compensated[:, k], plane)
+            r0, r1 = covering_radius(self.plant[:, k], plane), covering_radius(self.compensated[:, k], plane)
+            out.append(
+                {
+                    "omega": float(w),
+                    "area_off": a0,
+                    "area_on": a1,
+                    "area_reduction_pct": 100.0 * (1.0 - a1 / a0) if a0 > 0 else 0.0,
+                    "radius_off": r0,
+                    "radius_on": r1,
+                    "radius_reduction_pct": 100.0 * (1.0 - r1 / r0) if r0 > 0 else 0.0,
+                }
+            )
+        return out
+
+
+def templates(
+    freqs: Any = DESIGN_FREQUENCIES,
+    inputs: list[tuple[float, float, float]] | None = None,
+    *,
+    source: str = "identified",
+    omega_b: float | None = None,
+    params: dict[str, float] | None = None,
+    output: str = "wheel_speed",
+    method: str = "difference",
+    ranges: dict[str, tuple[float, float]] | None = None,
+    levels: int = 3,
+    **record: Any,
+) -> Templates:
+    """The template points per design frequency, without and with the compensator.
+
+    :param source: ``"identified"`` (the nonlinear plant over the paper's input set, default),
+        ``"parametric"`` (the linear twin over the parameter grid of ``ranges``/``levels``, the
+        same with and without the compensator), or ``"both"`` (their union, for QFT design).
+    :param record: ``fs``, ``samples``, ``nfft``, ``torque_limits`` of ``identified_templates``.
+    """
+    if source not in ("identified", "parametric", "both"):
+        raise ValueError(f'source must be "identified", "parametric" or "both", got {source!r}')
     freqs = _vector("freqs", freqs)
-    rows = []
-    for amplitude, zeta, omega_n in inputs:
-        r = simulate(
-            amplitude, filter=(zeta, omega_n), duration=(samples - 1) / fs, rate=fs, linear=linear, params=params
-        )
-        if output not in r:
-            raise ValueError(f"output must be a simulate column such as 'wheel_speed', got {output!r}")
-        rows.append(frf(r["te"], r[output], fs, freqs, method=method))
-    return np.array(rows)
+    inputs = paper_inputs() if inputs is None else [tuple(map(float, i)) for i in inputs]
+    parts_off, parts_on = [], []
+    if source in ("identified", "both"):
+        common = {"params": params, "output": output, "method": method, **record}
+        parts_off.append(identified_templates(freqs, inputs, **common))
+        parts_on.append(identified_templates(freqs, inputs, compensator=True, omega_b=omega_b, **common))
+    if source in ("parametric", "both"):
+        par = parametric_templates(freqs, ranges, levels, params, output)
+        parts_off.append(par)
+        parts_on.append(par)
+    wb = float(_core.DEFAULT_OMEGA_B if omega_b is None else omega_b)
+    return Templates(freqs, np.vstack(parts_off), np.vstack(parts_on), inputs, output, wb)

@@ -102,6 +102,10 @@ def config_proto(options: Mapping[str, Any]) -> pb.BatchConfig:
                 if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 100:
                     raise ValueError(f"must be an integer in 0..=100, got {value!r}")
                 cfg.delay_steps = value
+            elif key == "compensator":
+                if not isinstance(value, bool):
+                    raise ValueError(f"must be true or false, got {value!r}")
+                cfg.compensator = value
             else:
                 setattr(cfg, key, float(value))
         except (TypeError, ValueError, AttributeError) as e:
@@ -127,6 +131,8 @@ def config_dict(cfg: pb.BatchConfig) -> dict[str, Any]:
         "observe": _OBSERVE_NAME.get(cfg.observe, "default"),
         "autoreset_mode": _AUTORESET_NAME.get(cfg.autoreset_mode, "next_step"),
         "substep": cfg.substep,
+        "compensator": cfg.compensator,
+        "omega_b": cfg.omega_b,
     }
 
 

@@ -25,6 +25,9 @@ def simulate(
     params: dict[str, float] | None = None,
     scheme: str = "exact",
     substep: float | None = None,
+    compensator: bool = False,
+    omega_b: float | None = None,
+    torque_limits: tuple[float, float] | None = None,
 ) -> dict[str, np.ndarray]:
     """Simulate an engine-torque input from rest and sample every output.
 
@@ -37,8 +40,13 @@ def simulate(
     :param rate: output samples per second [Hz] (default 1000).
     :param linear: simulate the linearised twin.
     :param params: parameter overrides by the paper's symbols.
+    :param compensator: drive the plant through the inverse-simulation compensator; the input is
+        its command, ``te`` is then the torque it applied (default limits -100..400 N·m).
+    :param omega_b: the compensator's filter break frequency [rad/s] (default 40).
+    :param torque_limits: ``(min, max)`` engine torque [N·m]: the input (and the compensator's
+        output) is clipped into them.
     :returns: ``{column: float64 array}`` with the columns of ``driveline simulate``
-        (``t, te, engine_speed, ..., accel, jerk, ..., accel_rigid``).
+        (``t, te, engine_speed, ..., accel, jerk, ..., accel_rigid, command``).
     """
     if (step is None) == (input is None):
         raise ValueError("give exactly one of step= or input=")
@@ -67,4 +75,7 @@ def simulate(
         params=json.dumps(_plain(params or {})),
         scheme=scheme,
         substep=substep,
+        compensator=bool(compensator),
+        omega_b=None if omega_b is None else float(omega_b),
+        torque_limits=None if torque_limits is None else (float(torque_limits[0]), float(torque_limits[1])),
     )

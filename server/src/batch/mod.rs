@@ -2,7 +2,8 @@
 //!
 //! ```text
 //! actions [N] ──▶ BatchEnv::step ──▶ chunks of whole lane blocks ──▶ thread pool workers
-//!                                     (per instance: delay → lag → integrator substeps → reference,
+//!                                     (per instance: delay → [compensator] → lag → integrator
+//!                                      substeps → reference,
 //!                                      jerk/tracking accumulation → observation, reward)
 //!             ◀── obs [N×D] f32, reward [N] f64, terminated/truncated [N], info [N×K] f64
 //! ```
@@ -18,6 +19,7 @@ use rayon::prelude::*;
 use serde_json::Value;
 use thiserror::Error;
 
+use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
 use crate::integrator::{Integrator, PiecewiseExact};
 use crate::model::{Driveline, ModelKind, NX, State, idx};
 use crate::rigid::RigidDriveline;
@@ -134,6 +136,8 @@ struct Instance {
     /// Delay line of torque commands (length `delay_steps`) and its head.
     delay: Vec<f64>,
     head: usize,
+    /// The compensator's memory (unused without it).
+    comp: CompensatorState,
 }
 
 /// Read-only context shared by every worker.
@@ -142,6 +146,7 @@ struct Ctx<'a> {
     shared: &'a PiecewiseExact,
     nominal_rigid: RigidDriveline,
     channels: &'a [Channel],
+    comp: Option<&'a Compensator>,
     n_sub: usize,
     h: f64,
 }
@@ -164,6 +169,8 @@ pub struct BatchEnv {
     /// Integration substeps per control period and their length [s].
     n_sub: usize,
     h: f64,
+    /// The inverse-simulation compensator of the nominal plant, if configured.
+    comp: Option<Arc<Compensator>>,
 }
 
 /// Where a batch runs its parallel chunks.
@@ -201,6 +208,12 @@ impl BatchEnv {
         let n_sub = crate::integrator::substeps(cfg.control_period, cfg.substep);
         let h = cfg.control_period / n_sub as f64;
         let shared = Arc::new(PiecewiseExact::new(model, h));
+        let comp = if cfg.compensator {
+            let c = CompensatorConfig::new(cfg.omega_b, TORQUE_LIMITS).map_err(ConfigError::from)?;
+            Some(Arc::new(Compensator::new(cfg.params, c, h).map_err(ConfigError::from)?))
+        } else {
+            None
+        };
         let nominal_rigid = RigidDriveline::of(&model);
         let channels = channels(cfg.task.family, cfg.observe);
         let base = seed.unwrap_or_else(entropy_seed);
@@ -217,6 +230,7 @@ impl BatchEnv {
             te: 0.0,
             delay: vec![0.0; cfg.delay_steps],
             head: 0,
+            comp: CompensatorState { model: State::zeros(), twin: State::zeros() },
         };
         let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
         let (pool, threads) = match threads {
@@ -243,6 +257,7 @@ impl BatchEnv {
             started: false,
             n_sub,
             h,
+            comp,
         })
     }
 
@@ -284,6 +299,7 @@ impl BatchEnv {
             shared: &self.shared,
             nominal_rigid: self.nominal_rigid,
             channels: &self.channels,
+            comp: self.comp.as_deref(),
             n_sub: self.n_sub,
             h: self.h,
         };
@@ -330,6 +346,7 @@ impl BatchEnv {
             shared: &self.shared,
             nominal_rigid: self.nominal_rigid,
             channels: &self.channels,
+            comp: self.comp.as_deref(),
             n_sub: self.n_sub,
             h: self.h,
         };
@@ -505,6 +522,11 @@ fn reset_instance(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, seed: Optio
     inst.te = t0;
     inst.delay.fill(t0);
     inst.head = 0;
+    if let Some(c) = ctx.comp {
+        // The compensator knows only the nominal plant: its memory starts at that plant's equilibrium.
+        let nominal = if cfg.randomize.is_empty() { *x } else { steady_state(c.model(), t0).unwrap_or(*x) };
+        inst.comp = c.start(&nominal);
+    }
     let out = model.outputs(x);
     observe(ctx, inst, x, out.accel, out.jerk, obs);
 }
@@ -571,10 +593,23 @@ fn step_instance(
     let mut j_prev = start.jerk;
     let (mut e_sq, mut j_sq, mut j_peak) = (0.0, 0.0, j_prev.abs());
     let mut end = start;
+    let (decay_half, decay) = if lag > 0.0 { ((-0.5 * h / lag).exp(), (-h / lag).exp()) } else { (0.0, 0.0) };
+    let mut te_now = te0;
     for k in 0..n_sub {
         let tk = inst.t + k as f64 * h;
-        let te = if lag > 0.0 { applied + (te0 - applied) * (-((k as f64 + 0.5) * h) / lag).exp() } else { applied };
-        integ.advance(x, h, te);
+        if let Some(c) = ctx.comp {
+            // The compensator answers the command every substep; the lag acts on its output, and
+            // its internal model is driven by the torque the engine then gives.
+            let demand = c.torque(&inst.comp, applied);
+            let te = demand + (te_now - demand) * decay_half;
+            te_now = demand + (te_now - demand) * decay;
+            integ.advance(x, h, te);
+            c.advance(&mut inst.comp, h, applied, te);
+        } else {
+            let te =
+                if lag > 0.0 { applied + (te0 - applied) * (-((k as f64 + 0.5) * h) / lag).exp() } else { applied };
+            integ.advance(x, h, te);
+        }
         if let Scenario::TipIn(s) = &inst.scenario {
             inst.rigid.advance(&mut inst.w_rigid, h, clip_torque(s.demand(tk + 0.5 * h)));
         }
@@ -587,7 +622,13 @@ fn step_instance(
         j_prev = end.jerk;
     }
     let period = h * n_sub as f64;
-    inst.te = if lag > 0.0 { applied + (te0 - applied) * (-period / lag).exp() } else { applied };
+    inst.te = if ctx.comp.is_some() {
+        te_now
+    } else if lag > 0.0 {
+        applied + (te0 - applied) * (-period / lag).exp()
+    } else {
+        applied
+    };
     inst.t += period;
     inst.steps += 1;
     let truncated = inst.steps as usize >= cfg.episode_steps();

@@ -260,3 +260,74 @@ fn divergence_terminates_without_nan_observations() {
     assert!(!b.terminated.iter().any(|t| *t));
     assert!(env.state.iter().all(|v| v.is_finite()));
 }
+
+#[test]
+fn compensated_batch_equals_the_compensated_simulation() {
+    use crate::input::InputProfile;
+    use crate::sim::{SimConfig, simulate};
+    let mut env = BatchEnv::new("TipIn-v0", 3, Some(5), &json!({"compensator": true}), Some(1)).unwrap();
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let x0 = env.state_of(1).unwrap();
+    let actions: Vec<f32> = (0..150)
+        .map(|k| {
+            if k < 40 {
+                -0.3
+            } else if k < 100 {
+                0.6
+            } else {
+                -0.7
+            }
+        })
+        .collect();
+    let mut states = Vec::new();
+    for &a in &actions {
+        b.step(&mut env, &[a; 3]).unwrap();
+        states.push(env.state_of(1).unwrap());
+    }
+    let rows: Vec<(f64, f64)> =
+        actions.iter().enumerate().map(|(k, &a)| (k as f64 * 0.01, action_to_torque(a))).collect();
+    let cfg = SimConfig {
+        duration: 1.5,
+        rate: 100.0,
+        initial: Some(x0),
+        compensator: Some(crate::compensator::CompensatorConfig::default()),
+        ..Default::default()
+    };
+    let tr = simulate(&cfg, &InputProfile::Table(rows)).unwrap();
+    let cols = [
+        "clutch_twist",
+        "backlash_twist",
+        "shaft_twist",
+        "engine_speed",
+        "transmission_speed",
+        "coupling_speed",
+        "wheel_speed",
+    ];
+    for (var, name) in cols.iter().enumerate() {
+        let c = tr.column(name).unwrap();
+        for (k, x) in states.iter().enumerate() {
+            let (got, want) = (x[var], c[k + 1]);
+            assert!((got - want).abs() <= 1e-9 * want.abs().max(1e-3), "{name} step {k}: {got} vs {want}");
+        }
+    }
+    // And the compensator changes the response (the command crosses the backlash gap twice).
+    let mut off = BatchEnv::new("TipIn-v0", 3, Some(5), &Value::Null, Some(1)).unwrap();
+    let mut b2 = Bufs::for_env(&off);
+    off.reset(None, None, &mut b2.obs).unwrap();
+    for &a in &actions {
+        b2.step(&mut off, &[a; 3]).unwrap();
+    }
+    assert_ne!(off.state_of(1), env.state_of(1));
+}
+
+#[test]
+fn compensated_batches_are_deterministic_for_any_thread_count() {
+    for task in ["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0"] {
+        let opts = json!({"compensator": true, "omega_b": 35.0});
+        let a = run(task, 300, 3, 1, 80, opts.clone());
+        let b = run(task, 300, 3, 2, 80, opts);
+        assert_eq!(a, b, "{task}");
+        assert!(a.0.iter().all(|v| v.is_finite()) && a.1.iter().all(|v| v.is_finite()), "{task}");
+    }
+}

@@ -40,6 +40,8 @@ pub fn config_to_json(c: Option<&pb::BatchConfig>) -> Value {
     put("control_period", c.control_period.map(Value::from));
     put("episode_seconds", c.episode_seconds.map(Value::from));
     put("substep", c.substep.map(Value::from));
+    put("compensator", c.compensator.map(Value::from));
+    put("omega_b", c.omega_b.map(Value::from));
     if let Some(w) = &c.reward_weights {
         let mut wm = Map::new();
         for (k, v) in [("track", w.track), ("jerk", w.jerk), ("torque_rate", w.torque_rate)] {
@@ -108,6 +110,8 @@ pub fn config_to_proto(cfg: &TaskConfig) -> pb::BatchConfig {
             crate::tasks::AutoresetMode::Disabled => pb::AutoresetMode::Disabled as i32,
         },
         substep: Some(cfg.substep),
+        compensator: Some(cfg.compensator),
+        omega_b: Some(cfg.omega_b),
     }
 }
 

@@ -26,7 +26,7 @@ fn invalid(option: &str, message: impl Into<String>) -> ConfigError {
 }
 
 /// Every option a batch accepts.
-pub const OPTION_NAMES: [&str; 11] = [
+pub const OPTION_NAMES: [&str; 13] = [
     "params",
     "randomize",
     "noise",
@@ -38,6 +38,8 @@ pub const OPTION_NAMES: [&str; 11] = [
     "observe",
     "autoreset_mode",
     "substep",
+    "compensator",
+    "omega_b",
 ];
 
 /// What the observation holds.
@@ -132,6 +134,10 @@ pub struct TaskConfig {
     pub autoreset_mode: AutoresetMode,
     /// Longest integration substep [s] (default 0.001; jerk is sampled at this rate).
     pub substep: f64,
+    /// Drive the plant through the inverse-simulation compensator (actions are its command).
+    pub compensator: bool,
+    /// The compensator's filter break frequency ωb [rad/s].
+    pub omega_b: f64,
 }
 
 /// Parameter randomisation of the robust variants: vehicle inertia ±20 %, backlash gap ×[0.5, 1.5],
@@ -169,6 +175,8 @@ impl TaskConfig {
             observe,
             autoreset_mode: AutoresetMode::NextStep,
             substep: 1e-3,
+            compensator: false,
+            omega_b: crate::compensator::DEFAULT_OMEGA_B,
         }
     }
 
@@ -278,6 +286,11 @@ impl TaskConfig {
             "control_period" => self.control_period = num(v)?,
             "episode_seconds" => self.episode_seconds = num(v)?,
             "substep" => self.substep = num(v)?,
+            "omega_b" => self.omega_b = num(v)?,
+            "compensator" => {
+                self.compensator =
+                    v.as_bool().ok_or_else(|| invalid(key, format!("must be true or false, got {v}")))?;
+            }
             "reward_weights" => {
                 let m = v.as_object().ok_or_else(|| invalid(key, "must be an object with track, jerk, torque_rate"))?;
                 for (name, w) in m {
@@ -326,6 +339,9 @@ impl TaskConfig {
         if !(self.substep >= 1e-5 && self.substep <= self.control_period) {
             return Err(invalid("substep", "must be in [1e-5 s, control_period]"));
         }
+        if !(self.omega_b > 0.0 && self.omega_b <= 1e4) {
+            return Err(invalid("omega_b", format!("must be in (0, 10000] rad/s, got {}", self.omega_b)));
+        }
         for &(name, lo, hi) in &self.randomize {
             for f in [lo, hi] {
                 let mut p = self.params;
@@ -368,6 +384,8 @@ impl TaskConfig {
             "observe": match self.observe { Observe::Default => "default", Observe::Full => "full" },
             "autoreset_mode": self.autoreset_mode.name(),
             "substep": self.substep,
+            "compensator": self.compensator,
+            "omega_b": self.omega_b,
         })
     }
 }
@@ -397,7 +415,8 @@ mod tests {
             "TipIn-v0",
             &json!({"params": {"Ks": 9000}, "randomize": {"Jeq": [0.9, 1.1]}, "noise": {"accel": 0.1},
                     "delay_steps": 2, "lag_tau": 0.03, "control_period": 0.02, "episode_seconds": 2,
-                    "reward_weights": {"jerk": 0.5}, "observe": "full", "autoreset_mode": "SameStep"}),
+                    "reward_weights": {"jerk": 0.5}, "observe": "full", "autoreset_mode": "SameStep",
+                    "compensator": true, "omega_b": 25}),
         )
         .unwrap();
         assert_eq!(cfg.params.Ks, 9000.0);
@@ -408,6 +427,8 @@ mod tests {
         assert_eq!(cfg.reward_weights.jerk, 0.5);
         assert_eq!(cfg.autoreset_mode, AutoresetMode::SameStep);
         assert_eq!(cfg.observe, Observe::Full);
+        assert!(cfg.compensator);
+        assert_eq!(cfg.omega_b, 25.0);
     }
 
     #[test]
@@ -430,6 +451,9 @@ mod tests {
             (json!({"observe": "all"}), "observe"),
             (json!({"autoreset_mode": "sometimes"}), "autoreset_mode"),
             (json!({"substep": 1.0}), "substep"),
+            (json!({"compensator": 1}), "compensator"),
+            (json!({"omega_b": 0}), "omega_b"),
+            (json!({"omega_b": "fast"}), "omega_b"),
             (json!([1, 2]), "config"),
         ];
         for (opts, want) in cases {

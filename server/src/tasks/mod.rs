@@ -134,7 +134,7 @@ pub const INFO_FIELDS: [(&str, &str); 12] = [
     ("accel", "true vehicle acceleration at the end of the period [m/s²]"),
     ("vehicle_speed", "true vehicle speed at the end of the period [m/s]"),
     ("reference", "reference at the end of the period (accel_ref [m/s²] or speed_ref [m/s])"),
-    ("engine_torque", "engine torque acting at the end of the period (after delay and lag) [N·m]"),
+    ("engine_torque", "engine torque acting at the end of the period (after delay, compensator and lag) [N·m]"),
     ("diverged", "1 if the state became non-finite this step (terminated), else 0"),
 ];
 

@@ -153,7 +153,7 @@ class RewardWeights(_message.Message):
     def __init__(self, track: _Optional[float] = ..., jerk: _Optional[float] = ..., torque_rate: _Optional[float] = ...) -> None: ...
 
 class BatchConfig(_message.Message):
-    __slots__ = ("params", "randomize", "noise", "delay_steps", "lag_tau", "control_period", "episode_seconds", "reward_weights", "observe", "autoreset_mode", "substep")
+    __slots__ = ("params", "randomize", "noise", "delay_steps", "lag_tau", "control_period", "episode_seconds", "reward_weights", "observe", "autoreset_mode", "substep", "compensator", "omega_b")
     class ParamsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -172,6 +172,8 @@ class BatchConfig(_message.Message):
     OBSERVE_FIELD_NUMBER: _ClassVar[int]
     AUTORESET_MODE_FIELD_NUMBER: _ClassVar[int]
     SUBSTEP_FIELD_NUMBER: _ClassVar[int]
+    COMPENSATOR_FIELD_NUMBER: _ClassVar[int]
+    OMEGA_B_FIELD_NUMBER: _ClassVar[int]
     params: _containers.ScalarMap[str, float]
     randomize: Randomize
     noise: Noise
@@ -183,7 +185,9 @@ class BatchConfig(_message.Message):
     observe: Observe
     autoreset_mode: AutoresetMode
     substep: float
-    def __init__(self, params: _Optional[_Mapping[str, float]] = ..., randomize: _Optional[_Union[Randomize, _Mapping]] = ..., noise: _Optional[_Union[Noise, _Mapping]] = ..., delay_steps: _Optional[int] = ..., lag_tau: _Optional[float] = ..., control_period: _Optional[float] = ..., episode_seconds: _Optional[float] = ..., reward_weights: _Optional[_Union[RewardWeights, _Mapping]] = ..., observe: _Optional[_Union[Observe, str]] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., substep: _Optional[float] = ...) -> None: ...
+    compensator: bool
+    omega_b: float
+    def __init__(self, params: _Optional[_Mapping[str, float]] = ..., randomize: _Optional[_Union[Randomize, _Mapping]] = ..., noise: _Optional[_Union[Noise, _Mapping]] = ..., delay_steps: _Optional[int] = ..., lag_tau: _Optional[float] = ..., control_period: _Optional[float] = ..., episode_seconds: _Optional[float] = ..., reward_weights: _Optional[_Union[RewardWeights, _Mapping]] = ..., observe: _Optional[_Union[Observe, str]] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., substep: _Optional[float] = ..., compensator: _Optional[bool] = ..., omega_b: _Optional[float] = ...) -> None: ...
 
 class GetSpecRequest(_message.Message):
     __slots__ = ("task", "config")

@@ -6,7 +6,7 @@ import warnings
 
 from driveline_env._proto import driveline_pb2 as driveline_dot_v1_dot_driveline__pb2
 
-GRPC_GENERATED_VERSION = '1.85.4'
+GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__
 _version_not_supported = False
 

@@ -1,10 +1,14 @@
-//! `driveline`: command-line front end of the driveline library (simulate, params, paper).
+//! `driveline`: command-line front end of the driveline library (simulate, params, paper,
+//! compensator, identify, serve).
 //! Parsing and formatting only; every computation lives in the library.
+
+mod figure;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use driveline::compensator::CompensatorConfig;
 use driveline::input::InputProfile;
 use driveline::integrator::Scheme;
 use driveline::model::ModelKind;
@@ -26,7 +30,8 @@ enum Command {
     /// Columns (SI units): t [s], te [N·m], engine_speed, transmission_speed, coupling_speed,
     /// wheel_speed [rad/s], vehicle_speed [m/s], accel [m/s²], jerk [m/s³], clutch_twist,
     /// backlash_twist, shaft_twist [rad], shaft_torque [N·m], accel_rigid [m/s²] (the rigid
-    /// driveline's acceleration under the same input).
+    /// driveline's acceleration under the same input), command [N·m] (the input; with
+    /// --compensator `te` is the torque the compensator applied).
     #[command(allow_negative_numbers = true)]
     Simulate(SimulateArgs),
     /// Print the effective parameter set as TOML with units (loadable with --params).
@@ -34,6 +39,14 @@ enum Command {
     /// Reproduce the paper's Figs. 3–5 (50, 100, 400 N·m tip-ins, linear vs nonlinear): write one
     /// CSV per figure and print the first-peak / settling / RMS-jerk table.
     Paper(PaperArgs),
+    /// How closely the plant follows its linear twin without and with the inverse-simulation
+    /// compensator (RMS acceleration difference over the paper's tip-ins, the typical-input family
+    /// and gap crossings), and the scan over ωb behind the default. Writes DIR/compensator.md.
+    Compensator(CompensatorArgs),
+    /// Identify the linear time-invariant equivalent over the paper's input set, without and with
+    /// the compensator, and measure the QFT templates (area, covering radius) at each design
+    /// frequency. Writes DIR/templates.json, DIR/templates.md and DIR/templates_fig9.png.
+    Identify(IdentifyArgs),
     /// Serve the environments over gRPC (service driveline.v1.DrivelineEnv, with health checking
     /// and reflection). Prints `listening on ADDR`; SIGINT/SIGTERM shut it down gracefully.
     Serve(ServeArgs),
@@ -137,6 +150,56 @@ struct SimulateArgs {
     /// Longest integration substep [s] (default: 1 ms for exact, 0.1 ms for rk4).
     #[arg(long, value_name = "S")]
     substep: Option<f64>,
+    /// Drive the plant through the inverse-simulation compensator: the input is its command.
+    #[arg(long, conflicts_with = "linear")]
+    compensator: bool,
+    /// The compensator's derivative-filter break frequency ωb [rad/s] (default 40).
+    #[arg(long, value_name = "RAD_S", requires = "compensator")]
+    omega_b: Option<f64>,
+    /// Engine torque limits, e.g. `-100,400` [N·m]: the input is clipped into them (with
+    /// --compensator they default to -100,400 and also clip its output).
+    #[arg(long, value_name = "MIN,MAX", value_parser = parse_pair)]
+    torque_limits: Option<(f64, f64)>,
+}
+
+#[derive(Args)]
+struct CompensatorArgs {
+    /// Directory for compensator.md.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    out: PathBuf,
+    /// The compensator's ωb [rad/s].
+    #[arg(long, value_name = "RAD_S", default_value_t = driveline::compensator::DEFAULT_OMEGA_B)]
+    omega_b: f64,
+    /// Break frequencies to scan [rad/s], comma-separated (empty: no scan).
+    #[arg(long, value_name = "LIST", value_delimiter = ',', default_value = "10,20,30,35,40,45,50,60,80")]
+    scan: Vec<f64>,
+    #[command(flatten)]
+    params: ParamArgs,
+}
+
+#[derive(Args)]
+struct IdentifyArgs {
+    /// Directory for templates.json, templates.md and templates_fig9.png.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    out: PathBuf,
+    /// Grid levels per input range (amplitude 100–400 N·m, ζ 0.5912–1.2, ωn 2.6667–3.3832 rad/s):
+    /// levels³ inputs.
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    levels: usize,
+    /// Design frequencies [rad/s], comma-separated.
+    #[arg(long, value_name = "LIST", value_delimiter = ',', default_value = "0.5,1,2,5,12,15,18,20")]
+    freqs: Vec<f64>,
+    /// Signal the equivalent maps the engine-torque command to.
+    #[arg(long, value_name = "SIGNAL", default_value = "wheel_speed")]
+    output: String,
+    /// Estimator: difference (default) or paper_hann (the paper's literal recipe).
+    #[arg(long, value_name = "METHOD", default_value = "difference")]
+    method: String,
+    /// The compensator's ωb [rad/s].
+    #[arg(long, value_name = "RAD_S", default_value_t = driveline::compensator::DEFAULT_OMEGA_B)]
+    omega_b: f64,
+    #[command(flatten)]
+    params: ParamArgs,
 }
 
 #[derive(Args)]
@@ -173,6 +236,13 @@ fn simulate_cmd(a: &SimulateArgs) -> Result<(), String> {
         SchemeArg::ExactNoEvents => Scheme::ExactNoEvents { substep: a.substep.unwrap_or(1e-3) },
         SchemeArg::Rk4 => Scheme::Rk4 { substep: a.substep.unwrap_or(1e-4) },
     };
+    let compensator = if a.compensator {
+        let d = CompensatorConfig::default();
+        let c = CompensatorConfig::new(a.omega_b.unwrap_or(d.omega_b), a.torque_limits.unwrap_or(d.limits));
+        Some(c.map_err(|e| e.to_string())?)
+    } else {
+        None
+    };
     let config = SimConfig {
         params,
         kind: if a.linear { ModelKind::Linear } else { ModelKind::Nonlinear },
@@ -180,6 +250,8 @@ fn simulate_cmd(a: &SimulateArgs) -> Result<(), String> {
         rate: a.rate,
         scheme,
         initial: None,
+        compensator,
+        torque_limits: a.torque_limits,
     };
     let traj = simulate(&config, &input).map_err(|e| e.to_string())?;
     let text = match a.format {
@@ -218,6 +290,57 @@ fn paper_cmd(a: &PaperArgs) -> Result<(), String> {
     Ok(())
 }
 
+fn compensator_cmd(a: &CompensatorArgs) -> Result<(), String> {
+    use driveline::compensator::study::{omega_b_scan, run_study, study_inputs, study_table};
+    let params = a.params.resolve()?;
+    let cfg = CompensatorConfig::new(a.omega_b, CompensatorConfig::default().limits).map_err(|e| e.to_string())?;
+    let inputs = study_inputs();
+    let rows = run_study(&params, cfg, &inputs).map_err(|e| e.to_string())?;
+    let mut text = format!(
+        "RMS of a_nonlinear − a_linear over 5 s from rest (1 kHz samples), engine torque limits {} … {} N·m, ωb = {} rad/s:\n\n{}",
+        cfg.limits.0,
+        cfg.limits.1,
+        cfg.omega_b,
+        study_table(&rows)
+    );
+    if !a.scan.is_empty() {
+        let scan = omega_b_scan(&params, &a.scan, cfg.limits, &inputs).map_err(|e| e.to_string())?;
+        text += "\nωb scan (ratio with / without compensator over all inputs above):\n\n| ωb [rad/s] | worst ratio | mean ratio |\n|---|---|---|\n";
+        for (wb, worst, mean) in scan {
+            text += &format!("| {wb} | {worst:.3} | {mean:.3} |\n");
+        }
+    }
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("cannot create {}: {e}", a.out.display()))?;
+    write_out(Some(&a.out.join("compensator.md")), &text)?;
+    print!("{text}");
+    Ok(())
+}
+
+fn identify_cmd(a: &IdentifyArgs) -> Result<(), String> {
+    use driveline::compensator::study::template_study;
+    use driveline::ident::FrfMethod;
+    use driveline::templates::{IdentSettings, Output, paper_inputs};
+    let params = a.params.resolve()?;
+    if a.levels == 0 || a.levels > 20 {
+        return Err(format!("--levels must be in 1..=20, got {}", a.levels));
+    }
+    let output = Output::parse(&a.output)
+        .ok_or_else(|| format!("--output must be wheel_speed, vehicle_speed or accel, got `{}`", a.output))?;
+    let method = FrfMethod::parse(&a.method)
+        .ok_or_else(|| format!("--method must be difference or paper_hann, got `{}`", a.method))?;
+    let cfg = CompensatorConfig::new(a.omega_b, CompensatorConfig::default().limits).map_err(|e| e.to_string())?;
+    let settings = IdentSettings { output, method, ..Default::default() };
+    let study = template_study(&params, cfg, paper_inputs(a.levels), a.freqs.clone(), settings)?;
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("cannot create {}: {e}", a.out.display()))?;
+    let json = serde_json::to_string_pretty(&study.to_json()).map_err(|e| e.to_string())?;
+    write_out(Some(&a.out.join("templates.json")), &(json + "\n"))?;
+    let table = study.table();
+    write_out(Some(&a.out.join("templates.md")), &table)?;
+    figure::templates_png(&study, &a.out.join("templates_fig9.png"))?;
+    print!("{table}");
+    Ok(())
+}
+
 fn serve_cmd(a: &ServeArgs) -> Result<(), String> {
     if !(a.idle_timeout.is_finite() && a.idle_timeout > 0.0) {
         return Err(format!("--idle-timeout must be a positive number of seconds, got {}", a.idle_timeout));
@@ -248,6 +371,8 @@ fn main() -> ExitCode {
         Command::Simulate(a) => simulate_cmd(a),
         Command::Params(a) => a.resolve().map(|p| print!("{}", p.to_toml())),
         Command::Paper(a) => paper_cmd(a),
+        Command::Compensator(a) => compensator_cmd(a),
+        Command::Identify(a) => identify_cmd(a),
         Command::Serve(a) => serve_cmd(a),
     };
     match result {
