@@ -1,5 +1,6 @@
 # The two commands of the README:
-#   make benchmark   build everything needed and run the main job (writes results/)
+#   make benchmark   build everything needed and run the main job (writes results/: the paper's
+#                    Figs. 3-5, the compensator study, the identified templates and Fig. 9)
 #   make test        every test (Rust and Python) plus the lints
 # Both are idempotent: the project-local .venv and the cargo build are reused when up to date.
 
@@ -17,6 +18,8 @@ RESULTS := results
 benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	@mkdir -p $(RESULTS)
 	$(BIN) paper --out $(RESULTS)
+	$(BIN) compensator --out $(RESULTS)
+	$(BIN) identify --out $(RESULTS)
 	$(PY) -m driveline_agents.paper_figures $(RESULTS)
 
 test: build $(STAMPS)/venv $(STAMPS)/py_env lint rust-test py-test

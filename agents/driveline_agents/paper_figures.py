@@ -1,9 +1,12 @@
-"""Draw the paper's Figs. 3-5 from the CSVs that ``driveline paper`` writes.
+"""Draw the paper's Figs. 3-5 and the compensator traces from the CSVs that ``driveline paper``
+and ``driveline compensator`` write.
 
 Usage: ``python -m driveline_agents.paper_figures [RESULTS_DIR]`` (default ``results``). For each
 ``paper_fig{N}_{TE}nm.csv`` it writes ``paper_fig{N}_{TE}nm.png``: vehicle acceleration with and
 without the clutch and backlash nonlinearities, as in the paper, plus the rigid driveline's
-acceleration for reference. Plotting only: every number comes from the Rust simulation.
+acceleration for reference; for each ``compensator_*.csv`` a PNG of the linear twin, the nonlinear
+plant and the nonlinear plant behind the compensator, with the torques. Plotting only: every number
+comes from the Rust simulation.
 """
 
 from __future__ import annotations
@@ -56,6 +59,31 @@ def plot_figure(csv: Path) -> Path:
     return out
 
 
+def plot_compensator(csv: Path) -> Path:
+    """Accelerations (linear twin, nonlinear plant, compensated plant) and torques of one case."""
+    cols = load(csv)
+    fig, (ax, tq) = plt.subplots(2, 1, figsize=(7, 5.6), dpi=110, sharex=True, height_ratios=[3, 2])
+    ax.plot(cols["t"], cols["accel_linear"], "k", lw=1.2, label="linear twin (the target)")
+    ax.plot(cols["t"], cols["accel_nonlinear"], label="nonlinear plant")
+    ax.plot(cols["t"], cols["accel_compensated"], label="nonlinear plant + inverse compensator")
+    ax.set_ylabel("Vehicle acceleration [m/s$^2$]")
+    ax.set_title(f"Inverse-simulation compensator: {csv.stem.removeprefix('compensator_')}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    tq.plot(cols["t"], cols["command"], "k", lw=1, label="command")
+    tq.plot(cols["t"], cols["te_compensated"], lw=1, label="engine torque from the compensator")
+    tq.set_xlabel("Time [s]")
+    tq.set_ylabel("Torque [N·m]")
+    tq.grid(alpha=0.3)
+    tq.legend(fontsize=8)
+    tq.set_xlim(cols["t"][0], cols["t"][-1])
+    fig.tight_layout()
+    out = csv.with_suffix(".png")
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     results = Path(args[0] if args else "results")
@@ -65,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for csv in csvs:
         print(f"wrote {plot_figure(csv)}")
+    for csv in sorted(results.glob("compensator_*.csv")):
+        print(f"wrote {plot_compensator(csv)}")
     return 0
 
 

@@ -42,7 +42,7 @@ def simulate(
     :param params: parameter overrides by the paper's symbols.
     :param compensator: drive the plant through the inverse-simulation compensator; the input is
         its command, ``te`` is then the torque it applied (default limits -100..400 N·m).
-    :param omega_b: the compensator's filter break frequency [rad/s] (default 40).
+    :param omega_b: the compensator's filter break frequency [rad/s] (default 45).
     :param torque_limits: ``(min, max)`` engine torque [N·m]: the input (and the compensator's
         output) is clipped into them.
     :returns: ``{column: float64 array}`` with the columns of ``driveline simulate``

@@ -35,7 +35,7 @@ use crate::model::{Driveline, ModelKind, State, idx};
 use crate::params::DrivelineParams;
 
 /// Default filter break frequency ωb [rad/s]: see [`Compensator`] and the README's table.
-pub const DEFAULT_OMEGA_B: f64 = 40.0;
+pub const DEFAULT_OMEGA_B: f64 = 45.0;
 
 /// The compensator's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]

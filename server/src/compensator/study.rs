@@ -88,6 +88,32 @@ fn accel(
     Ok((tr.column("accel").unwrap_or_default(), tr.column("te").unwrap_or_default()))
 }
 
+/// The time traces behind one study row as CSV: `t, command, te_compensated, accel_linear,
+/// accel_nonlinear, accel_compensated` (1 kHz, 5 s).
+pub fn study_traces(
+    params: &DrivelineParams,
+    config: CompensatorConfig,
+    input: &InputProfile,
+) -> Result<String, SimError> {
+    let limits = Some(config.limits);
+    let run = |kind, comp| {
+        simulate(
+            &SimConfig { params: *params, kind, compensator: comp, torque_limits: limits, ..Default::default() },
+            input,
+        )
+    };
+    let (lin, off, on) =
+        (run(ModelKind::Linear, None)?, run(ModelKind::Nonlinear, None)?, run(ModelKind::Nonlinear, Some(config))?);
+    let col = |tr: &crate::sim::Trajectory, name: &str| tr.column(name).unwrap_or_default();
+    let (t, cmd, te) = (col(&on, "t"), col(&on, "command"), col(&on, "te"));
+    let (al, ao, ac) = (col(&lin, "accel"), col(&off, "accel"), col(&on, "accel"));
+    let mut s = String::from("t,command,te_compensated,accel_linear,accel_nonlinear,accel_compensated\n");
+    for k in 0..t.len() {
+        let _ = writeln!(s, "{},{},{},{},{},{}", t[k], cmd[k], te[k], al[k], ao[k], ac[k]);
+    }
+    Ok(s)
+}
+
 fn rms_diff(a: &[f64], b: &[f64]) -> f64 {
     (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64).sqrt()
 }

@@ -41,7 +41,8 @@ enum Command {
     Paper(PaperArgs),
     /// How closely the plant follows its linear twin without and with the inverse-simulation
     /// compensator (RMS acceleration difference over the paper's tip-ins, the typical-input family
-    /// and gap crossings), and the scan over ωb behind the default. Writes DIR/compensator.md.
+    /// and gap crossings), and the scan over ωb behind the default. Writes DIR/compensator.md and
+    /// the traces of three cases (DIR/compensator_{step50,step400,gap}.csv).
     Compensator(CompensatorArgs),
     /// Identify the linear time-invariant equivalent over the paper's input set, without and with
     /// the compensator, and measure the QFT templates (area, covering radius) at each design
@@ -153,7 +154,7 @@ struct SimulateArgs {
     /// Drive the plant through the inverse-simulation compensator: the input is its command.
     #[arg(long, conflicts_with = "linear")]
     compensator: bool,
-    /// The compensator's derivative-filter break frequency ωb [rad/s] (default 40).
+    /// The compensator's derivative-filter break frequency ωb [rad/s] (default 45).
     #[arg(long, value_name = "RAD_S", requires = "compensator")]
     omega_b: Option<f64>,
     /// Engine torque limits, e.g. `-100,400` [N·m]: the input is clipped into them (with
@@ -171,7 +172,7 @@ struct CompensatorArgs {
     #[arg(long, value_name = "RAD_S", default_value_t = driveline::compensator::DEFAULT_OMEGA_B)]
     omega_b: f64,
     /// Break frequencies to scan [rad/s], comma-separated (empty: no scan).
-    #[arg(long, value_name = "LIST", value_delimiter = ',', default_value = "10,20,30,35,40,45,50,60,80")]
+    #[arg(long, value_name = "LIST", value_delimiter = ',', default_value = "10,20,30,38,40,45,48,50,60,80")]
     scan: Vec<f64>,
     #[command(flatten)]
     params: ParamArgs,
@@ -291,7 +292,7 @@ fn paper_cmd(a: &PaperArgs) -> Result<(), String> {
 }
 
 fn compensator_cmd(a: &CompensatorArgs) -> Result<(), String> {
-    use driveline::compensator::study::{omega_b_scan, run_study, study_inputs, study_table};
+    use driveline::compensator::study::{omega_b_scan, run_study, study_inputs, study_table, study_traces};
     let params = a.params.resolve()?;
     let cfg = CompensatorConfig::new(a.omega_b, CompensatorConfig::default().limits).map_err(|e| e.to_string())?;
     let inputs = study_inputs();
@@ -312,6 +313,13 @@ fn compensator_cmd(a: &CompensatorArgs) -> Result<(), String> {
     }
     std::fs::create_dir_all(&a.out).map_err(|e| format!("cannot create {}: {e}", a.out.display()))?;
     write_out(Some(&a.out.join("compensator.md")), &text)?;
+    // Traces of a light and a heavy tip-in and the gap crossing, for the figures.
+    for (file, k) in
+        [("compensator_step50.csv", 0), ("compensator_step400.csv", 2), ("compensator_gap.csv", inputs.len() - 2)]
+    {
+        let csv = study_traces(&params, cfg, &inputs[k].input).map_err(|e| e.to_string())?;
+        write_out(Some(&a.out.join(file)), &csv)?;
+    }
     print!("{text}");
     Ok(())
 }
