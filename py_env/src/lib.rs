@@ -436,6 +436,35 @@ fn identified_frf<'py>(
     Ok((to_2d(py, re, n, m)?, to_2d(py, im, n, m)?))
 }
 
+/// The linearised twin at rest, `dx/dt = A x + b·te` (drag linearised at zero speed), the output rows
+/// of the measured signals, and the rigid driveline: {"A", "b", "c_accel", "rigid": {...}, "tr", "rw"}.
+#[pyfunction]
+#[pyo3(signature = (params="{}"))]
+fn linear_model<'py>(py: Python<'py>, params: &str) -> PyResult<Bound<'py, PyDict>> {
+    use driveline::linear::StateSpace;
+    use driveline::model::{Driveline, NX, State, idx};
+    let p = params_from_json(params)?;
+    let model = Driveline::new(p, ModelKind::Linear).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let ss = StateSpace::linearise(&model, &State::zeros());
+    let a: Vec<f64> = (0..NX).flat_map(|i| (0..NX).map(move |j| ss.a[(i, j)])).collect();
+    let d = PyDict::new(py);
+    d.set_item("A", to_2d(py, a, NX, NX)?)?;
+    d.set_item("b", ss.b.as_slice().to_vec().into_pyarray(py))?;
+    // Acceleration is rw times the wheel-speed row of A (te does not reach it directly).
+    let c_accel: Vec<f64> = (0..NX).map(|j| p.rw * ss.a[(idx::WHEEL_SPEED, j)]).collect();
+    d.set_item("c_accel", c_accel.into_pyarray(py))?;
+    let r = driveline::rigid::RigidDriveline::of(&model);
+    let rigid = PyDict::new(py);
+    rigid.set_item("inertia", r.inertia)?;
+    rigid.set_item("damping", r.damping)?;
+    rigid.set_item("drag", r.drag)?;
+    d.set_item("rigid", rigid)?;
+    d.set_item("tr", p.tr)?;
+    d.set_item("rw", p.rw)?;
+    d.set_item("state_names", driveline::tasks::STATE_CHANNELS.iter().map(|c| c.name).collect::<Vec<_>>())?;
+    Ok(d)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBatchEnv>()?;
@@ -449,6 +478,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(parametric_frf, m)?)?;
     m.add_function(wrap_pyfunction!(paper_inputs, m)?)?;
     m.add_function(wrap_pyfunction!(identified_frf, m)?)?;
+    m.add_function(wrap_pyfunction!(linear_model, m)?)?;
     m.add("DEFAULT_OMEGA_B", driveline::compensator::DEFAULT_OMEGA_B)?;
     m.add("TORQUE_LIMITS", driveline::tasks::TORQUE_LIMITS)?;
     m.add("STATE_NAMES", driveline::tasks::STATE_CHANNELS.iter().map(|c| c.name).collect::<Vec<_>>())?;

@@ -1,5 +1,7 @@
 """Native module of driveline_env (Rust, PyO3). Use the classes of ``driveline_env`` instead."""
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
@@ -131,3 +133,7 @@ DEFAULT_OMEGA_B: float
 """The compensator's default filter break frequency [rad/s]."""
 TORQUE_LIMITS: tuple[float, float]
 """Engine torque limits [N·m] of the tasks and the compensator."""
+
+def linear_model(params: str = "{}") -> dict[str, Any]:
+    """The linearised twin at rest: ``A`` (7×7), ``b`` (7), ``c_accel`` (7), ``rigid``
+    (inertia, damping, drag), ``tr``, ``rw``, ``state_names``."""

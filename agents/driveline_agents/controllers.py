@@ -1,0 +1,339 @@
+"""Classical anti-jerk controllers behind one batched policy interface.
+
+Every controller is built for an environment (``Controller.for_env(env)``: a ``DrivelineVectorEnv``,
+a ``DrivelineEnv`` or a spec dict plus ``num_envs``) and then::
+
+    ctrl.reset(obs)                 # start of the episodes (rows of ``mask`` only, if given)
+    actions = ctrl.act(obs)         # (N, D) observations -> (N, 1) float32 actions in [-1, 1]
+
+Observations are read by channel name, so one controller works on every task family, with or
+without the compensator (it keeps the meaning of an engine torque), in-process or over gRPC.
+Dynamic parts are discretised at the environment's control period with the Tustin transform.
+Every controller adds a correction to the driver's ``demand`` (the ``PassThrough`` baseline):
+
+- ``PID``: on the acceleration error ``accel_ref - accel`` (TipIn) or the speed error
+  ``speed_ref - vehicle_speed`` (SpeedTracking).
+- ``SurgeDamping``: a production-style active surge damper: a rigid-driveline reference model of the
+  engine speed driven by the demand, and a counter-phase torque on the (washed-out) difference
+  between measured and reference engine speed.
+- ``LoopController``: a designed ``C(s)`` (and prefilter ``F(s)``) on the wheel-speed error against
+  the rigid reference model: how QFT designs run (``driveline_agents.qft``).
+- ``LQG``: an LQ regulator of the linearised driveline's relative motion with a steady-state Kalman
+  observer from engine speed, wheel speed and acceleration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+from driveline_agents.plant import WHEEL_SPEED, LinearPlant, RigidModel
+
+#: Engine-speed, transmission, coupling and wheel indices of the speed differences an anti-jerk
+#: regulator damps (relative motion: zero when the driveline moves rigidly).
+_RELATIVE = ((3, 4, 1.0), (4, 5, None), (5, 6, 1.0))
+
+
+class Controller:
+    """Base class: observation layout, torque ↔ action mapping, per-instance episode state."""
+
+    name = "controller"
+
+    def __init__(self, spec: dict[str, Any], num_envs: int, params: dict[str, float] | None = None) -> None:
+        self.spec = spec
+        self.num_envs = int(num_envs)
+        self.names: list[str] = list(spec["observation"]["names"])
+        self.family = "TipIn" if "accel_ref" in self.names else "SpeedTracking"
+        self.period = float(spec["control_period"])
+        self.limits = tuple(float(v) for v in spec.get("torque_limits", (-100.0, 400.0)))
+        cfg_params = dict(spec.get("config", {}).get("params", {}))
+        self.plant = LinearPlant.nominal(params if params is not None else cfg_params or None)
+
+    @classmethod
+    def for_env(cls, env: Any, **kwargs: Any) -> Controller:
+        """A controller for ``env`` (its spec and number of instances)."""
+        spec = env.spec_dict if hasattr(env, "spec_dict") else env.unwrapped.spec_dict
+        return cls(spec, getattr(env, "num_envs", 1), **kwargs)
+
+    def col(self, obs: np.ndarray, name: str) -> np.ndarray:
+        return np.asarray(obs, dtype=float)[:, self.names.index(name)]
+
+    def to_action(self, te: np.ndarray) -> np.ndarray:
+        lo, hi = self.limits
+        a = 2.0 * (np.asarray(te, dtype=float) - lo) / (hi - lo) - 1.0
+        return np.clip(a, -1.0, 1.0).astype(np.float32).reshape(-1, 1)
+
+    def _rows(self, mask: np.ndarray | None) -> np.ndarray:
+        return np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+
+    def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Starts the episodes of the rows of ``mask`` (all if ``None``) at observations ``obs``."""
+
+    def torque(self, obs: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions for a batch of observations (N, D) → (N, 1) float32."""
+        obs = np.asarray(obs, dtype=float)
+        if obs.ndim == 1:
+            obs = obs[None, :]
+        if obs.shape != (self.num_envs, len(self.names)):
+            raise ValueError(f"obs must have shape {(self.num_envs, len(self.names))}, got {obs.shape}")
+        return self.to_action(self.torque(obs))
+
+
+class PassThrough(Controller):
+    """Engine torque = driver demand (the do-nothing baseline)."""
+
+    name = "PassThrough"
+
+    def torque(self, obs: np.ndarray) -> np.ndarray:
+        return self.col(obs, "demand")
+
+
+@dataclass
+class DiscreteSISO:
+    """A continuous ``num(s)/den(s)`` discretised by Tustin at ``period`` and run on N instances
+    (transposed direct form II, one state row per instance)."""
+
+    b: np.ndarray
+    a: np.ndarray
+    state: np.ndarray
+
+    @classmethod
+    def tustin(cls, num: Any, den: Any, period: float, n: int) -> DiscreteSISO:
+        bd, ad, _ = scipy.signal.cont2discrete((np.atleast_1d(num), np.atleast_1d(den)), period, method="bilinear")
+        bd, ad = np.atleast_1d(np.squeeze(bd)), np.atleast_1d(ad)
+        bd, ad = bd / ad[0], ad / ad[0]
+        order = max(len(ad), len(bd)) - 1
+        bd = np.r_[np.zeros(order + 1 - len(bd)), bd]
+        ad = np.r_[ad, np.zeros(order + 1 - len(ad))]
+        return cls(bd, ad, np.zeros((n, order)))
+
+    def dc_gain(self) -> float:
+        return float(self.b.sum() / self.a.sum())
+
+    def reset(self, mask: np.ndarray, u0: np.ndarray | float = 0.0) -> None:
+        """Puts the rows of ``mask`` at the steady state for a constant input ``u0``."""
+        order = self.state.shape[1]
+        if order == 0:
+            return
+        u0 = np.broadcast_to(np.asarray(u0, dtype=float), (self.state.shape[0],))[mask]
+        # Steady state of the transposed direct form II for constant input u and output y = g u.
+        g = self.dc_gain() if abs(self.a.sum()) > 1e-12 else 0.0
+        y = g * u0
+        s = np.zeros((len(u0), order))
+        for i in range(order - 1, -1, -1):
+            nxt = s[:, i + 1] if i + 1 < order else 0.0
+            s[:, i] = self.b[i + 1] * u0 - self.a[i + 1] * y + nxt
+        self.state[mask] = s
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        y = self.b[0] * u + (self.state[:, 0] if self.state.shape[1] else 0.0)
+        order = self.state.shape[1]
+        for i in range(order):
+            nxt = self.state[:, i + 1] if i + 1 < order else 0.0
+            self.state[:, i] = self.b[i + 1] * u - self.a[i + 1] * y + nxt
+        return y
+
+
+class PID(Controller):
+    """``demand + (Kp + Ki/s + Kd s/(τ s + 1)) e`` with ``e`` the acceleration error (TipIn,
+    [m/s²]) or the speed error (SpeedTracking, [m/s]); gains tuned on the nominal plant
+    (``python -m driveline_agents.tune``)."""
+
+    name = "PID"
+    #: Tuned gains per family: (Kp, Ki, Kd, τ).
+    GAINS = {"TipIn": (5.0, 5.0, 20.0, 0.02), "SpeedTracking": (1.0, 5.0, 20.0, 0.02)}
+
+    def __init__(self, spec: dict[str, Any], num_envs: int, gains: tuple[float, ...] | None = None, **kw: Any) -> None:
+        super().__init__(spec, num_envs, **kw)
+        kp, ki, kd, tau = gains if gains is not None else self.GAINS[self.family]
+        self.gains = (kp, ki, kd, tau)
+        # Kp + Ki/s + Kd s/(τs+1) = ((Kp τ + Kd) s² + (Kp + Ki τ) s + Ki) / (τ s² + s)
+        num = [kp * tau + kd, kp + ki * tau, ki]
+        den = [tau, 1.0, 0.0]
+        self.c = DiscreteSISO.tustin(num, den, self.period, self.num_envs)
+
+    def error(self, obs: np.ndarray) -> np.ndarray:
+        if self.family == "TipIn":
+            return self.col(obs, "accel_ref") - self.col(obs, "accel")
+        return self.col(obs, "speed_ref") - self.col(obs, "vehicle_speed")
+
+    def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
+        self.c.state[self._rows(mask)] = 0.0
+
+    def torque(self, obs: np.ndarray) -> np.ndarray:
+        return self.col(obs, "demand") + self.c.step(self.error(obs))
+
+
+class _ReferenceModel:
+    """Per-instance rigid-driveline wheel speed driven by the demand: the smooth motion the
+    anti-jerk controllers steer towards."""
+
+    def __init__(self, rigid: RigidModel, n: int, period: float) -> None:
+        self.rigid, self.period = rigid, period
+        self.omega = np.zeros(n)
+
+    def reset(self, mask: np.ndarray, wheel_speed: np.ndarray) -> None:
+        self.omega[mask] = wheel_speed[mask]
+
+    def step(self, demand: np.ndarray) -> np.ndarray:
+        """The reference now, then advanced over one period under ``demand``."""
+        now = self.omega.copy()
+        self.omega = self.rigid.advance(self.omega, demand, self.period)
+        return now
+
+
+class SurgeDamping(Controller):
+    """Active surge damping as in engine ECUs: engine-speed reference from a rigid-driveline model
+    driven by the demand, and ``-K · washout(ωe − tr·ω_ref)`` added to the demand (the washout
+    ``s/(s + ωh)`` drops slow model drift)."""
+
+    name = "SurgeDamping"
+    #: Tuned (K [N·m per rad/s], ωh [rad/s]) per family.
+    GAINS = {"TipIn": (3.0, 0.1), "SpeedTracking": (2.0, 0.1)}
+
+    def __init__(
+        self, spec: dict[str, Any], num_envs: int, gains: tuple[float, float] | None = None, **kw: Any
+    ) -> None:
+        super().__init__(spec, num_envs, **kw)
+        self.gain, wh = gains if gains is not None else self.GAINS[self.family]
+        self.gains = (self.gain, wh)
+        self.ref = _ReferenceModel(self.plant.rigid, self.num_envs, self.period)
+        self.washout = DiscreteSISO.tustin([1.0, 0.0], [1.0, wh], self.period, self.num_envs)
+
+    def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
+        m = self._rows(mask)
+        self.ref.reset(m, self.col(obs, "wheel_speed"))
+        self.washout.state[m] = 0.0
+
+    def torque(self, obs: np.ndarray) -> np.ndarray:
+        demand = self.col(obs, "demand")
+        w_ref = self.ref.step(demand)
+        diff = self.col(obs, "engine_speed") - self.plant.tr * w_ref
+        return demand - self.gain * self.washout.step(diff)
+
+
+class LoopController(Controller):
+    """``demand + C(s)·(F(s)·ω_ref − ωw)``: a designed loop on the wheel speed, ``ω_ref`` from the
+    rigid reference model driven by the demand. ``C`` and ``F`` are ``(num, den)`` in s."""
+
+    name = "Loop"
+
+    def __init__(
+        self,
+        spec: dict[str, Any],
+        num_envs: int,
+        c: tuple[Any, Any] = ([1.0], [1.0]),
+        f: tuple[Any, Any] = ([1.0], [1.0]),
+        name: str | None = None,
+        **kw: Any,
+    ) -> None:
+        super().__init__(spec, num_envs, **kw)
+        if name:
+            self.name = name
+        self.c = DiscreteSISO.tustin(*c, self.period, self.num_envs)
+        self.f = DiscreteSISO.tustin(*f, self.period, self.num_envs)
+        self.ref = _ReferenceModel(self.plant.rigid, self.num_envs, self.period)
+
+    @classmethod
+    def from_design(cls, env: Any, design: Any, **kw: Any) -> LoopController:
+        """A QFT design (``driveline_agents.qft.Design`` or its JSON dict) run in ``env``."""
+        d = design if isinstance(design, dict) else design.to_dict()
+        c = (d["controller"]["num"], d["controller"]["den"])
+        f = (d["prefilter"]["num"], d["prefilter"]["den"])
+        return cls.for_env(env, c=c, f=f, name=d.get("name", "QFT"), **kw)  # type: ignore[return-value]
+
+    def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
+        m = self._rows(mask)
+        w = self.col(obs, "wheel_speed")
+        self.ref.reset(m, w)
+        self.f.reset(m, w)
+        self.c.state[m] = 0.0
+
+    def torque(self, obs: np.ndarray) -> np.ndarray:
+        demand = self.col(obs, "demand")
+        target = self.f.step(self.ref.step(demand))
+        return demand + self.c.step(target - self.col(obs, "wheel_speed"))
+
+
+def _dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    return scipy.linalg.solve_discrete_are(a, b, q, r)
+
+
+class LQG(Controller):
+    """LQ regulation of the linearised driveline about the equilibrium of the demand, with a
+    steady-state Kalman observer.
+
+    The regulator acts on ``e = x̂ − x_ss(demand)`` with input ``v = te − demand`` and penalises the
+    relative motion of the inertias (engine − transmission, transmission − coupling, coupling −
+    wheel speed differences, reflected to the wheel), which is zero when the driveline moves
+    rigidly, so it damps the shuffle without fighting the demanded acceleration. The observer
+    (plant model driven by the applied torque) uses engine speed, wheel speed and acceleration.
+    """
+
+    name = "LQG"
+    #: Tuned (weight on relative motion [(N·m)² per (rad/s)²], process noise std [N·m]) per family.
+    GAINS = {"TipIn": (5.0e3, 30.0), "SpeedTracking": (2.0e3, 30.0)}
+
+    def __init__(
+        self, spec: dict[str, Any], num_envs: int, gains: tuple[float, float] | None = None, **kw: Any
+    ) -> None:
+        super().__init__(spec, num_envs, **kw)
+        w_rel, sigma_t = gains if gains is not None else self.GAINS[self.family]
+        self.gains = (w_rel, sigma_t)
+        p = self.plant
+        self.ad, self.bd = p.discretize(self.period)
+        tr = p.tr
+        rows = []
+        for i, j, _ in _RELATIVE:
+            c = np.zeros(7)
+            # Speeds on the engine side are reflected to the wheel side through the gear ratio.
+            c[i] = 1.0 / tr if i <= 4 else 1.0
+            c[j] = -(1.0 / tr if j <= 4 else 1.0)
+            rows.append(c)
+        crel = np.array(rows)
+        q = w_rel * crel.T @ crel + 1e-6 * np.eye(7)
+        pr = _dare(self.ad, self.bd[:, None], q, np.array([[1.0]]))
+        bd = self.bd[:, None]
+        self.k = np.linalg.solve(np.array([[1.0]]) + bd.T @ pr @ bd, bd.T @ pr @ self.ad)[0]
+        # Kalman: torque disturbance through b, measurement noise of the robust tasks (floored).
+        self.meas = ["engine_speed", "wheel_speed", "accel"]
+        self.cm = np.array([p.output_row(m) for m in self.meas])
+        qn = sigma_t**2 * np.outer(self.bd, self.bd) + 1e-8 * np.eye(7)
+        rn = np.diag([1.0, 0.05, 0.05]) ** 2
+        pk = _dare(self.ad.T, self.cm.T, qn, rn)
+        s = self.cm @ pk @ self.cm.T + rn
+        self.l = pk @ self.cm.T @ np.linalg.inv(s)  # current-estimate gain
+        self.x = np.zeros((self.num_envs, 7))
+        self.u_prev = np.zeros(self.num_envs)
+        self.x1 = p.steady_state(1.0)
+
+    def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
+        m = self._rows(mask)
+        d = self.col(obs, "demand")
+        self.x[m] = self.plant.steady_state(d[m])
+        # Start from the measured speeds (the linear model's equilibrium ignores drag).
+        self.x[m, 3] = self.x[m, 4] = self.col(obs, "engine_speed")[m]
+        self.x[m, 5] = self.x[m, WHEEL_SPEED] = self.col(obs, "wheel_speed")[m]
+        self.u_prev[m] = d[m]
+
+    def torque(self, obs: np.ndarray) -> np.ndarray:
+        y = np.stack([self.col(obs, m) for m in self.meas], axis=1)
+        # Predict with the torque applied last period, then correct with the measurement.
+        self.x = self.x @ self.ad.T + np.outer(self.u_prev, self.bd)
+        self.x += (y - self.x @ self.cm.T) @ self.l.T
+        d = self.col(obs, "demand")
+        e = self.x - np.outer(d, self.x1)
+        te = np.clip(d - e @ self.k, *self.limits)
+        self.u_prev = te
+        return te
+
+
+#: Every controller class by name.
+CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (PassThrough, PID, SurgeDamping, LQG)}

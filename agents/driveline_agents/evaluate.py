@@ -1,0 +1,65 @@
+"""Run a controller for whole episodes on a ``DrivelineVectorEnv`` and score it.
+
+Scores per instance (one episode each, the batch seeded ``seed, seed + 1, ...``): the episode
+reward, the RMS jerk and the tracking RMSE (from the environment's per-period ``jerk_rms_sq`` and
+``track_error_sq``), averaged over the instances.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from driveline_env import DrivelineVectorEnv
+
+
+@dataclass(frozen=True)
+class Score:
+    reward: float
+    rms_jerk: float
+    tracking_rmse: float
+    episodes: int
+    finite: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in ("reward", "rms_jerk", "tracking_rmse", "episodes", "finite")}
+
+
+def rollout(ctrl: Any, venv: DrivelineVectorEnv, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """One episode per instance: (reward sums, mean jerk_rms_sq, mean track_error_sq, all finite)."""
+    n = venv.num_envs
+    obs, _ = venv.reset(seed=seed)
+    ctrl.reset(obs)
+    rew, jerk, track, steps = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    done = np.zeros(n, dtype=bool)
+    finite = bool(np.all(np.isfinite(obs)))
+    while not done.all():
+        obs, r, term, trunc, info = venv.step(ctrl.act(obs))
+        finite &= bool(np.all(np.isfinite(obs)))
+        live = ~done
+        rew[live] += r[live]
+        jerk[live] += info["jerk_rms_sq"][live]
+        track[live] += info["track_error_sq"][live]
+        steps[live] += 1
+        done |= term | trunc
+    return rew, jerk / steps, track / steps, finite
+
+
+def evaluate(
+    make: Callable[[DrivelineVectorEnv], Any],
+    task: str,
+    num_envs: int = 64,
+    seed: int = 0,
+    **env_kwargs: Any,
+) -> Score:
+    """Scores ``make(venv)`` (a controller for the env) on ``num_envs`` episodes of ``task``."""
+    venv = DrivelineVectorEnv(task, num_envs, **env_kwargs)
+    try:
+        ctrl = make(venv)
+        rew, jerk, track, finite = rollout(ctrl, venv, seed)
+    finally:
+        venv.close()
+    return Score(float(rew.mean()), float(np.sqrt(jerk).mean()), float(np.sqrt(track).mean()), num_envs, finite)
