@@ -13,7 +13,7 @@ STAMPS := .stamps
 BIN := target/release/driveline
 RESULTS := results
 
-.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc clean
+.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc designs clean
 
 benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	@mkdir -p $(RESULTS)
@@ -65,6 +65,11 @@ bench-env: $(STAMPS)/py_env
 	$(PY) py_env/benchmarks/bench_env.py
 
 # Accuracy and cost of the integration schemes against the independent reference (README table).
+# The committed QFT designs (agents/designs): the plant alone and the plant behind the compensator.
+designs: build $(STAMPS)/py_env
+	$(PY) -m driveline_agents.qft design --task TipIn-v0 --out agents/designs
+	$(PY) -m driveline_agents.qft design --task TipIn-v0 --compensator --out agents/designs
+
 accuracy:
 	cargo run --release -p driveline --example accuracy_table
 

@@ -13,8 +13,8 @@ Every controller adds a correction to the driver's ``demand`` (the ``PassThrough
 
 - ``PID``: on the acceleration error ``accel_ref - accel`` (TipIn) or the speed error
   ``speed_ref - vehicle_speed`` (SpeedTracking).
-- ``SurgeDamping``: a production-style active surge damper: a rigid-driveline reference model of the
-  engine speed driven by the demand, and a counter-phase torque on the (washed-out) difference
+- ``SurgeDamping``: a production-style active surge damper: the engine speed of a rigid driveline
+  under the demand as the reference, and a counter-phase torque on the (washed-out) difference
   between measured and reference engine speed.
 - ``LoopController``: a designed ``C(s)`` (and prefilter ``F(s)``) on the wheel-speed error against
   the rigid reference model: how QFT designs run (``driveline_agents.qft``).
@@ -29,9 +29,8 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
-from driveline_agents.plant import WHEEL_SPEED, LinearPlant, RigidModel
+from driveline_agents.plant import WHEEL_SPEED, LinearPlant
 
 #: Engine-speed, transmission, coupling and wheel indices of the speed differences an anti-jerk
 #: regulator damps (relative motion: zero when the driveline moves rigidly).
@@ -106,13 +105,28 @@ class DiscreteSISO:
 
     @classmethod
     def tustin(cls, num: Any, den: Any, period: float, n: int) -> DiscreteSISO:
-        bd, ad, _ = scipy.signal.cont2discrete((np.atleast_1d(num), np.atleast_1d(den)), period, method="bilinear")
-        bd, ad = np.atleast_1d(np.squeeze(bd)), np.atleast_1d(ad)
-        bd, ad = bd / ad[0], ad / ad[0]
-        order = max(len(ad), len(bd)) - 1
-        bd = np.r_[np.zeros(order + 1 - len(bd)), bd]
-        ad = np.r_[ad, np.zeros(order + 1 - len(ad))]
-        return cls(bd, ad, np.zeros((n, order)))
+        """Substitutes ``s = (2/T)(z − 1)/(z + 1)`` into ``num/den`` (proper: deg num ≤ deg den)."""
+        num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), "f")
+        den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+        if len(num) > len(den):
+            raise ValueError("improper transfer function: the numerator's degree exceeds the denominator's")
+        order = len(den) - 1
+        k = 2.0 / period
+
+        def to_z(p: np.ndarray) -> np.ndarray:
+            # Σ c_i s^i with i counted from the highest power of the padded order.
+            p = np.r_[np.zeros(order + 1 - len(p)), p]
+            out = np.zeros(order + 1)
+            for i, c in enumerate(p):
+                power = order - i
+                # c·kᵖ·(z − 1)ᵖ·(z + 1)^(order − p)
+                term = np.polymul(np.array([c * k**power]), np.poly([1.0] * power))
+                term = np.polymul(term, np.poly([-1.0] * (order - power)))
+                out = np.polyadd(out, term)
+            return out
+
+        bd, ad = to_z(num), to_z(den)
+        return cls(bd / ad[0], ad / ad[0], np.zeros((n, order)))
 
     def dc_gain(self) -> float:
         return float(self.b.sum() / self.a.sum())
@@ -143,12 +157,14 @@ class DiscreteSISO:
 
 class PID(Controller):
     """``demand + (Kp + Ki/s + Kd s/(τ s + 1)) e`` with ``e`` the acceleration error (TipIn,
-    [m/s²]) or the speed error (SpeedTracking, [m/s]); gains tuned on the nominal plant
-    (``python -m driveline_agents.tune``)."""
+    [m/s²]) or the speed error (SpeedTracking, [m/s]); gains tuned on the nominal plant among those
+    that stay better than ``PassThrough`` on the robust variant (``python -m driveline_agents.tune``).
+    In SpeedTracking the demand already holds the driver model's 100 N·m per m/s of speed error,
+    which excites the shuffle: the tuned correction takes most of it back (Kp = −95)."""
 
     name = "PID"
     #: Tuned gains per family: (Kp, Ki, Kd, τ).
-    GAINS = {"TipIn": (5.0, 5.0, 20.0, 0.02), "SpeedTracking": (1.0, 5.0, 20.0, 0.02)}
+    GAINS = {"TipIn": (1.0, 1.0, 12.0, 0.02), "SpeedTracking": (-95.0, 0.3, -5.0, 0.05)}
 
     def __init__(self, spec: dict[str, Any], num_envs: int, gains: tuple[float, ...] | None = None, **kw: Any) -> None:
         super().__init__(spec, num_envs, **kw)
@@ -171,28 +187,36 @@ class PID(Controller):
         return self.col(obs, "demand") + self.c.step(self.error(obs))
 
 
-class _ReferenceModel:
-    """Per-instance rigid-driveline wheel speed driven by the demand: the smooth motion the
-    anti-jerk controllers steer towards."""
+class _Reference:
+    """Per-instance reference wheel speed: the rigid driveline's under the demand. TipIn: the
+    trapezoidal integral of the task's ``accel_ref`` (the rigid response, which the task computes
+    from the demand at every substep); SpeedTracking: ``speed_ref / rw``."""
 
-    def __init__(self, rigid: RigidModel, n: int, period: float) -> None:
-        self.rigid, self.period = rigid, period
-        self.omega = np.zeros(n)
+    def __init__(self, ctrl: Controller) -> None:
+        self.ctrl = ctrl
+        n = ctrl.num_envs
+        self.omega, self.accel = np.zeros(n), np.zeros(n)
 
-    def reset(self, mask: np.ndarray, wheel_speed: np.ndarray) -> None:
-        self.omega[mask] = wheel_speed[mask]
+    def reset(self, mask: np.ndarray, obs: np.ndarray) -> None:
+        self.omega[mask] = self.ctrl.col(obs, "wheel_speed")[mask]
+        if self.ctrl.family == "TipIn":
+            self.accel[mask] = self.ctrl.col(obs, "accel_ref")[mask]
 
-    def step(self, demand: np.ndarray) -> np.ndarray:
-        """The reference now, then advanced over one period under ``demand``."""
-        now = self.omega.copy()
-        self.omega = self.rigid.advance(self.omega, demand, self.period)
-        return now
+    def step(self, obs: np.ndarray) -> np.ndarray:
+        """The reference now [rad/s]."""
+        c = self.ctrl
+        if c.family != "TipIn":
+            return c.col(obs, "speed_ref") / c.plant.rw
+        a = c.col(obs, "accel_ref")
+        self.omega = self.omega + 0.5 * c.period * (self.accel + a) / c.plant.rw
+        self.accel = a
+        return self.omega
 
 
 class SurgeDamping(Controller):
-    """Active surge damping as in engine ECUs: engine-speed reference from a rigid-driveline model
-    driven by the demand, and ``-K · washout(ωe − tr·ω_ref)`` added to the demand (the washout
-    ``s/(s + ωh)`` drops slow model drift)."""
+    """Active surge damping as in engine ECUs: the engine-speed reference of a rigid driveline under
+    the demand (``tr·ω_ref``), and ``-K · washout(ωe − tr·ω_ref)`` added to the demand (the washout
+    ``s/(s + ωh)`` drops slow drift between the reference and the vehicle)."""
 
     name = "SurgeDamping"
     #: Tuned (K [N·m per rad/s], ωh [rad/s]) per family.
@@ -204,24 +228,24 @@ class SurgeDamping(Controller):
         super().__init__(spec, num_envs, **kw)
         self.gain, wh = gains if gains is not None else self.GAINS[self.family]
         self.gains = (self.gain, wh)
-        self.ref = _ReferenceModel(self.plant.rigid, self.num_envs, self.period)
+        self.ref = _Reference(self)
         self.washout = DiscreteSISO.tustin([1.0, 0.0], [1.0, wh], self.period, self.num_envs)
 
     def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
         m = self._rows(mask)
-        self.ref.reset(m, self.col(obs, "wheel_speed"))
+        self.ref.reset(m, obs)
         self.washout.state[m] = 0.0
 
     def torque(self, obs: np.ndarray) -> np.ndarray:
         demand = self.col(obs, "demand")
-        w_ref = self.ref.step(demand)
+        w_ref = self.ref.step(obs)
         diff = self.col(obs, "engine_speed") - self.plant.tr * w_ref
         return demand - self.gain * self.washout.step(diff)
 
 
 class LoopController(Controller):
-    """``demand + C(s)·(F(s)·ω_ref − ωw)``: a designed loop on the wheel speed, ``ω_ref`` from the
-    rigid reference model driven by the demand. ``C`` and ``F`` are ``(num, den)`` in s."""
+    """``demand + C(s)·(F(s)·ω_ref − ωw)``: a designed loop on the wheel speed, ``ω_ref`` the rigid
+    driveline's wheel speed under the demand. ``C`` and ``F`` are ``(num, den)`` in s."""
 
     name = "Loop"
 
@@ -239,7 +263,7 @@ class LoopController(Controller):
             self.name = name
         self.c = DiscreteSISO.tustin(*c, self.period, self.num_envs)
         self.f = DiscreteSISO.tustin(*f, self.period, self.num_envs)
-        self.ref = _ReferenceModel(self.plant.rigid, self.num_envs, self.period)
+        self.ref = _Reference(self)
 
     @classmethod
     def from_design(cls, env: Any, design: Any, **kw: Any) -> LoopController:
@@ -251,14 +275,13 @@ class LoopController(Controller):
 
     def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
         m = self._rows(mask)
-        w = self.col(obs, "wheel_speed")
-        self.ref.reset(m, w)
-        self.f.reset(m, w)
+        self.ref.reset(m, obs)
+        self.f.reset(m, self.ref.step(obs) if self.family != "TipIn" else self.col(obs, "wheel_speed"))
         self.c.state[m] = 0.0
 
     def torque(self, obs: np.ndarray) -> np.ndarray:
         demand = self.col(obs, "demand")
-        target = self.f.step(self.ref.step(demand))
+        target = self.f.step(self.ref.step(obs))
         return demand + self.c.step(target - self.col(obs, "wheel_speed"))
 
 

@@ -7,6 +7,8 @@ reward, the RMS jerk and the tracking RMSE (from the environment's per-period ``
 
 from __future__ import annotations
 
+import argparse
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -63,3 +65,41 @@ def evaluate(
     finally:
         venv.close()
     return Score(float(rew.mean()), float(np.sqrt(jerk).mean()), float(np.sqrt(track).mean()), num_envs, finite)
+
+
+def controller_factories(designs: str = "agents/designs") -> dict[str, Callable[[DrivelineVectorEnv], Any]]:
+    """Every controller of ``driveline_agents.controllers`` plus the QFT designs in ``designs``."""
+    from pathlib import Path
+
+    from driveline_agents.controllers import CONTROLLERS, LoopController
+    from driveline_agents.qft import Design
+
+    out: dict[str, Callable[[DrivelineVectorEnv], Any]] = {n: c.for_env for n, c in CONTROLLERS.items()}
+    for path in sorted(Path(designs).glob("*.json")):
+        d = Design.load(path)
+        out[d.name] = lambda v, d=d: LoopController.from_design(v, d)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m driveline_agents.evaluate", description="Score every controller.")
+    ap.add_argument("--task", default="TipIn-v0")
+    ap.add_argument("--envs", type=int, default=64, help="episodes (one per instance, seeds 0..envs-1)")
+    ap.add_argument("--designs", default="agents/designs")
+    ap.add_argument("--backend", default=None, help="grpc://HOST:PORT to run on a server")
+    args = ap.parse_args(argv)
+    print(f"{args.task}, {args.envs} episodes, seeds 0..{args.envs - 1}\n")
+    print("| controller | compensator | episode reward | RMS jerk [m/s³] | tracking RMSE |")
+    print("|---|---|---|---|---|")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for comp in (False, True):
+            for name, make in controller_factories(args.designs).items():
+                s = evaluate(make, args.task, args.envs, compensator=comp, backend=args.backend)
+                row = f"{s.reward:.2f} | {s.rms_jerk:.3f} | {s.tracking_rmse:.4f}"
+                print(f"| {name} | {'on' if comp else 'off'} | {row} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,5 +1,7 @@
 """How the classical controllers' gains were chosen: a grid search on the nominal task (no
-randomisation, no noise), maximising the mean episode reward over seeded episodes.
+randomisation, no noise), maximising the mean episode reward over seeded episodes, among the gains
+that also beat ``PassThrough`` on the robust variant of the task (randomised plant, sensor noise,
+delay and lag): a high-gain derivative tuned on the nominal plant alone goes unstable there.
 
 ``python -m driveline_agents.tune [--task TipIn-v0] [--envs 32]`` prints the best gains of each
 controller; the constants in ``driveline_agents.controllers`` are its output for each family.
@@ -12,15 +14,21 @@ import itertools
 import warnings
 from typing import Any
 
-from driveline_agents.controllers import LQG, PID, SurgeDamping
+from driveline_agents.controllers import LQG, PID, PassThrough, SurgeDamping
 from driveline_agents.evaluate import evaluate
 
 #: The grids searched, per controller.
 GRIDS: dict[str, dict[str, list[tuple[float, ...]]]] = {
     "PID": {
-        # Every term kept positive (a PID, not a pure D): the I term removes slow drift.
-        "TipIn": [(kp, ki, kd, 0.02) for kp, ki, kd in itertools.product([5, 10, 20], [5, 10, 20], [8, 12, 20, 30])],
-        "SpeedTracking": [(kp, ki, kd, 0.02) for kp, ki, kd in itertools.product([1, 3, 10], [1, 5, 20], [10, 20, 40])],
+        # Every term non-zero (a PID, not a pure D): the I term removes slow drift.
+        "TipIn": [
+            (kp, ki, kd, tau) for kp, ki, kd, tau in itertools.product([1, 5, 10], [1, 5], [5, 8, 12, 20], [0.02, 0.05])
+        ],
+        # The driver model already applies 100 N·m per m/s of speed error, enough to excite the
+        # shuffle: the correction's P gain may be negative (net P gain 100 + Kp).
+        "SpeedTracking": [
+            (kp, ki, kd, 0.05) for kp, ki, kd in itertools.product([-95, -90, -80, -60], [0.3, 1, 5], [-5, -2, -0.5])
+        ],
     },
     "SurgeDamping": {
         f: [(k, wh) for k in (1.0, 2.0, 3.0, 4.0) for wh in (0.1, 0.2, 0.5)] for f in ("TipIn", "SpeedTracking")
@@ -32,15 +40,20 @@ _CLASSES: dict[str, Any] = {"PID": PID, "SurgeDamping": SurgeDamping, "LQG": LQG
 
 
 def search(name: str, task: str, envs: int = 32, seed: int = 0) -> list[tuple[float, tuple[float, ...]]]:
-    """(mean reward, gains) for every grid point of controller ``name`` on ``task``, best first."""
+    """(mean nominal reward, gains) for the grid points of controller ``name`` on ``task`` that beat
+    ``PassThrough`` on the robust variant, best first."""
     family = "TipIn" if task.startswith("TipIn") else "SpeedTracking"
+    robust = f"{family}Robust-v0"
+    floor = evaluate(PassThrough.for_env, robust, envs, seed).reward
     cls = _CLASSES[name]
     out = []
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # Tustin of a PID without an integral term: a harmless leading zero
+        warnings.simplefilter("ignore")
         for gains in GRIDS[name][family]:
-            s = evaluate(lambda v, g=gains: cls.for_env(v, gains=g), task, envs, seed)
-            out.append((s.reward, gains))
+            make = lambda v, g=gains: cls.for_env(v, gains=g)  # noqa: E731
+            if evaluate(make, robust, envs, seed).reward <= floor:
+                continue
+            out.append((evaluate(make, task, envs, seed).reward, gains))
     return sorted(out, key=lambda r: -r[0])
 
 
@@ -51,7 +64,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     for name in _CLASSES:
         ranked = search(name, args.task, args.envs)
-        print(f"{name}: best {ranked[0][1]} (reward {ranked[0][0]:.2f}); next {ranked[1][1]} ({ranked[1][0]:.2f})")
+        if not ranked:
+            print(f"{name}: no gains of the grid beat PassThrough on the robust variant")
+            continue
+        print(f"{name}: best {ranked[0][1]} (reward {ranked[0][0]:.2f}) of {len(ranked)} admissible")
     return 0
 
 

@@ -121,3 +121,30 @@ fn output_stays_within_the_limits_and_bad_settings_are_errors() {
         assert!(e.contains("compensator"), "{e}");
     }
 }
+
+#[test]
+fn commands_hovering_around_zero_do_not_rattle_the_lash() {
+    use driveline::spring::Region;
+    let p = DrivelineParams::default();
+    let comp = Compensator::new(p, CompensatorConfig::default(), 1e-3).unwrap();
+    let plant = PiecewiseExact::new(Driveline::new(p, ModelKind::Nonlinear).unwrap(), 1e-3);
+    // ±0.2 N·m around zero (the twin's backlash torque stays within about ±7 N·m).
+    let mut x = steady_state(plant.model(), 0.2).unwrap();
+    let mut s = comp.start(&x);
+    assert_eq!(s.side, Region::Upper);
+    for k in 0..2000 {
+        let u = if (k / 50) % 2 == 0 { 0.2 } else { -0.2 };
+        let te = comp.torque(&s, u);
+        assert!(te.abs() < 50.0, "step {k}: {te} N·m");
+        plant.advance(&mut x, 1e-3, te);
+        comp.advance(&mut s, 1e-3, u, te);
+        assert_eq!(s.side, Region::Upper, "step {k}");
+    }
+    // A clear tip-out moves it across.
+    for _ in 0..500 {
+        let te = comp.torque(&s, -40.0);
+        plant.advance(&mut x, 1e-3, te);
+        comp.advance(&mut s, 1e-3, -40.0, te);
+    }
+    assert_eq!(s.side, Region::Lower);
+}

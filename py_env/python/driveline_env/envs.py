@@ -18,7 +18,7 @@ option                    meaning (default)
 ``autoreset_mode``        vector env only: ``"next_step"`` (default), ``"same_step"``, ``"disabled"``
 ``substep``               integration substep [s] (0.001)
 ``compensator``           ``True``: actions command the inverse-simulation compensator (False)
-``omega_b``               the compensator's filter break frequency [rad/s] (45)
+``omega_b``               the compensator's filter break frequency [rad/s] (45; at most 1/lag_tau)
 ========================  =============================================================
 """
 

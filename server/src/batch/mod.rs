@@ -209,7 +209,10 @@ impl BatchEnv {
         let h = cfg.control_period / n_sub as f64;
         let shared = Arc::new(PiecewiseExact::new(model, h));
         let comp = if cfg.compensator {
-            let c = CompensatorConfig::new(cfg.omega_b, TORQUE_LIMITS).map_err(ConfigError::from)?;
+            // The inverse cannot be faster than the actuator it drives: ωb is capped at 1/lag_tau
+            // (faster, a feedback controller on top of the compensated plant goes unstable).
+            let wb = if cfg.lag_tau > 0.0 { cfg.omega_b.min(1.0 / cfg.lag_tau) } else { cfg.omega_b };
+            let c = CompensatorConfig::new(wb, TORQUE_LIMITS).map_err(ConfigError::from)?;
             Some(Arc::new(Compensator::new(cfg.params, c, h).map_err(ConfigError::from)?))
         } else {
             None
@@ -230,7 +233,7 @@ impl BatchEnv {
             te: 0.0,
             delay: vec![0.0; cfg.delay_steps],
             head: 0,
-            comp: CompensatorState { model: State::zeros(), twin: State::zeros() },
+            comp: CompensatorState { model: State::zeros(), twin: State::zeros(), side: crate::spring::Region::Inner },
         };
         let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
         let (pool, threads) = match threads {
@@ -598,11 +601,13 @@ fn step_instance(
     for k in 0..n_sub {
         let tk = inst.t + k as f64 * h;
         if let Some(c) = ctx.comp {
-            // The compensator answers the command every substep; the lag acts on its output, and
-            // its internal model is driven by the torque the engine then gives.
+            // The compensator answers the command every substep. Its inverse includes the actuator
+            // lag: it asks for the torque that brings the lagged engine torque to its demand within
+            // the substep (within the limits); its internal model is driven by what the engine gives.
             let demand = c.torque(&inst.comp, applied);
-            let te = demand + (te_now - demand) * decay_half;
-            te_now = demand + (te_now - demand) * decay;
+            let ask = if lag > 0.0 { c.clip((demand - te_now * decay) / (1.0 - decay)) } else { demand };
+            let te = ask + (te_now - ask) * decay_half;
+            te_now = ask + (te_now - ask) * decay;
             integ.advance(x, h, te);
             c.advance(&mut inst.comp, h, applied, te);
         } else {

@@ -33,9 +33,14 @@ use crate::error::ParamError;
 use crate::integrator::{Integrator, PiecewiseExact};
 use crate::model::{Driveline, ModelKind, State, idx};
 use crate::params::DrivelineParams;
+use crate::spring::Region;
 
 /// Default filter break frequency ωb [rad/s]: see [`Compensator`] and the README's table.
 pub const DEFAULT_OMEGA_B: f64 = 45.0;
+/// Backlash torque [N·m] the twin must pass before the inverse moves the lash to the other side:
+/// commands hovering around zero (sensor noise through a feedback controller) would otherwise
+/// send the engine across the whole gap at every sign change.
+pub const HYSTERESIS: f64 = 10.0;
 
 /// The compensator's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -78,6 +83,9 @@ pub struct CompensatorState {
     pub model: State,
     /// Linear twin, driven by the command.
     pub twin: State,
+    /// The side of the gap the inverse holds the backlash on: the contact region it targets
+    /// (`Inner` only at rest). It changes when the twin's torque passes the hysteresis.
+    pub side: Region,
 }
 
 /// The inverse-simulation compensator for one nominal plant (shareable between instances).
@@ -115,13 +123,19 @@ impl Compensator {
         let mut twin = *x;
         twin[idx::CLUTCH_TWIST] = lin.clutch.twist_for(nl.clutch.torque(x[idx::CLUTCH_TWIST]));
         twin[idx::BACKLASH_TWIST] = lin.backlash.twist_for(nl.backlash.torque(x[idx::BACKLASH_TWIST]));
-        CompensatorState { model: *x, twin }
+        CompensatorState { model: *x, twin, side: nl.backlash.region(x[idx::BACKLASH_TWIST]) }
     }
 
     /// The engine torque to apply now for command `u`, inside the limits.
     #[inline]
     pub fn torque(&self, s: &CompensatorState, u: f64) -> f64 {
         self.demand(s, u).clamp(self.config.limits.0, self.config.limits.1)
+    }
+
+    /// `te` inside the engine's limits.
+    #[inline]
+    pub fn clip(&self, te: f64) -> f64 {
+        te.clamp(self.config.limits.0, self.config.limits.1)
     }
 
     /// The inverse's torque before the limits [N·m].
@@ -139,7 +153,13 @@ impl Compensator {
         // Target twist and its derivatives along the twin (contact slope: away from the jumps the
         // target moves exactly as the twin's torque does).
         let contact = p.M2bl / p.Kbl;
-        let target = nl.backlash.twist_for(t_l);
+        let target = match s.side {
+            Region::Inner => nl.backlash.twist_for(t_l),
+            side => {
+                let (k, c) = nl.backlash.affine(side);
+                (t_l - c) / k
+            }
+        };
         let rate = fl[BACKLASH_TWIST] / contact;
         let accel = (fl[TRANS_SPEED] / p.tr - fl[COUPLING_SPEED]) / contact;
         let err = target - xn[BACKLASH_TWIST];
@@ -158,6 +178,12 @@ impl Compensator {
     pub fn advance(&self, s: &mut CompensatorState, dt: f64, u: f64, te: f64) {
         self.nonlinear.advance(&mut s.model, dt, te);
         self.linear.advance(&mut s.twin, dt, self.command(u));
+        let t_l = self.linear.model().backlash.torque(s.twin[idx::BACKLASH_TWIST]);
+        if t_l > HYSTERESIS {
+            s.side = Region::Upper;
+        } else if t_l < -HYSTERESIS {
+            s.side = Region::Lower;
+        }
     }
 
     /// The command the twin follows: `u` inside the engine's limits (a command beyond what the
