@@ -100,6 +100,16 @@ class PlantSet:
         lag = np.exp(-1j * w * tau)
         return cls(w, pts * lag, plant.frequency_response(w) * lag, plant.transfer_function("wheel_speed"), label, tau)
 
+    def nichols(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Template ``k`` on the Nichols chart: (phase [deg] unwrapped around the template's circular
+        mean and put in (−360°, 0°], magnitude [dB])."""
+        p = self.points[:, k]
+        mean = np.angle(np.mean(p / np.abs(p)), deg=True)
+        mean = mean - 360.0 if mean > 0 else mean
+        ph = np.angle(p, deg=True)
+        ph -= 360.0 * np.round((ph - mean) / 360.0)
+        return ph, 20 * np.log10(np.abs(p))
+
     def nominal_at(self, omegas: np.ndarray) -> np.ndarray:
         """The nominal response (with the loop delay) at any frequencies."""
         num, den = self.nominal_tf
@@ -504,12 +514,12 @@ def crossover(plants: PlantSet, ctrl: LoopShape) -> float:
     return float(w[above[-1]]) if len(above) else 0.0
 
 
-def driveline_specs(plant: LinearPlant) -> tuple[list[Spec], TrackingBand]:
+def driveline_specs(plant: LinearPlant, damping: float = 1.4) -> tuple[list[Spec], TrackingBand]:
     """The anti-jerk specifications of the driveline loop (engine torque → wheel speed):
 
     - robust stability ``|T| ≤ 1.3``;
-    - shuffle damping as input-disturbance rejection: ``|Pi/(1+Li)| ≤ 1.4·|P_rigid|`` (the
-      closed-loop response to a torque disturbance no more than 3 dB above the rigid driveline's:
+    - shuffle damping as input-disturbance rejection: ``|Pi/(1+Li)| ≤ damping·|P_rigid|`` (1.4: the
+      closed-loop response to a torque disturbance no more than 3 dB above the rigid driveline's;
       the open-loop shuffle peak is about +13 dB);
     - control effort ``|C/(1+L)| ≤ 1000`` N·m per rad/s (noise and torque-rate budget);
     - tracking band from the rigid reference: between ``ωn = 1.5, ζ = 1`` and ``ωn = 8, ζ = 0.6``.
@@ -522,7 +532,7 @@ def driveline_specs(plant: LinearPlant) -> tuple[list[Spec], TrackingBand]:
     band = TrackingBand(second_order(8.0, 0.6), second_order(1.5, 1.0))
     specs = [
         RobustStability(1.3),
-        InputDisturbance(lambda w: 1.4 * rigid(w)),
+        InputDisturbance(lambda w: damping * rigid(w)),
         ControlEffort(_const(1000.0)),
         band.spec(),
     ]
@@ -640,6 +650,8 @@ def plot_closed_loop(design: Design, plants: PlantSet, path: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.qft", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
+    cmp = sub.add_parser("compare", help="the tightest shuffle-damping spec each plant set allows")
+    cmp.add_argument("--starts", type=int, default=4)
     d = sub.add_parser("design", help="design the driveline loop and write JSON + PNGs")
     d.add_argument("--task", default="TipIn-v0", help="task whose control period the design is validated at")
     d.add_argument("--compensator", action="store_true", help="design for the plant behind the compensator")
@@ -648,6 +660,19 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--episodes", type=int, default=64, help="episodes of the time-domain validation")
     d.add_argument("--out", type=Path, default=Path("agents/designs"))
     args = ap.parse_args(argv)
+    if args.cmd == "compare":
+        print("| damping bound γ (|P/(1+L)| ≤ γ|P_rigid|) | plant: met, crossover [rad/s] | plant + compensator |")
+        print("|---|---|---|")
+        for gamma in (1.4, 1.2, 1.1, 1.05):
+            row = []
+            for comp in (False, True):
+                plants = PlantSet.driveline(compensator=comp)
+                specs, _ = driveline_specs(LinearPlant.nominal(), damping=gamma)
+                ctrl = shape_loop(plants, specs, starts=args.starts)
+                ch = check(plants, specs, ctrl, (30.0, 50.0, 100.0, 200.0))
+                row.append(f"{'yes' if ch.met else 'no'}, {crossover(plants, ctrl):.1f}")
+            print(f"| {gamma} | {row[0]} | {row[1]} |")
+        return 0
     design, plants = design_driveline(args.compensator, args.source, args.starts)
     # Time-domain validation on the nonlinear environment.
     from driveline_agents.controllers import LoopController, PassThrough
