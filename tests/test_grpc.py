@@ -90,6 +90,24 @@ def test_compensated_parity_with_in_process(server: str, task: str) -> None:
     remote.close()
 
 
+@pytest.mark.parametrize(
+    "task, scenario",
+    [
+        ("TipIn-v0", {"t0": 10.0, "t1": 300.0, "onset": 0.2, "zeta": 0.7, "omega_n": 3.0}),
+        ("SpeedTracking-v0", {"points": [[0.0, 0.0], [1.0, 0.0], [3.0, 4.0]]}),
+    ],
+)
+def test_fixed_scenarios_over_grpc(server: str, task: str, scenario: dict) -> None:
+    local = DrivelineVectorEnv(task, 3, episode_seconds=0.3, scenario=scenario)
+    remote = DrivelineVectorEnv(task, 3, backend=f"grpc://{server}", episode_seconds=0.3, scenario=scenario)
+    assert local.config["scenario"] == remote.config["scenario"]
+    for x, y in zip(run(local, 30, 5), run(remote, 30, 5), strict=True):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="scenario"):
+        DrivelineVectorEnv(task, 2, backend=f"grpc://{server}", scenario={"bogus": 1})
+    remote.close()
+
+
 def test_gym_make_and_sb3_over_grpc(server: str) -> None:
     env = gym.make("driveline_env/TipInRobust-v0", backend=f"grpc://{server}")
     here = gym.make("driveline_env/TipInRobust-v0")

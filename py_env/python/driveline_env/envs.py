@@ -19,6 +19,8 @@ option                    meaning (default)
 ``substep``               integration substep [s] (0.001)
 ``compensator``           ``True``: actions command the inverse-simulation compensator (False)
 ``omega_b``               the compensator's filter break frequency [rad/s] (45; at most 1/lag_tau)
+``scenario``              fixed scenario: TipIn ``{t0, t1, onset, zeta, omega_n}``, SpeedTracking
+                          ``{"points": [[t, v], ...]}`` (None: random per episode)
 ========================  =============================================================
 """
 

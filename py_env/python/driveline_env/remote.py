@@ -102,6 +102,20 @@ def config_proto(options: Mapping[str, Any]) -> pb.BatchConfig:
                 if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 100:
                     raise ValueError(f"must be an integer in 0..=100, got {value!r}")
                 cfg.delay_steps = value
+            elif key == "scenario":
+                if not isinstance(value, Mapping):
+                    raise ValueError("must be an object")
+                if "points" in value:
+                    cfg.scenario.speed.SetInParent()
+                    for t, v in value["points"]:
+                        cfg.scenario.speed.points.add(t=float(t), v=float(v))
+                else:
+                    unknown = set(value) - {"t0", "t1", "onset", "zeta", "omega_n"}
+                    if unknown:
+                        raise ValueError(f"unknown field `{sorted(unknown)[0]}` (TipIn: t0, t1, onset, zeta, omega_n)")
+                    cfg.scenario.tip_in.SetInParent()
+                    for name, v in value.items():
+                        setattr(cfg.scenario.tip_in, name, float(v))
             elif key == "compensator":
                 if not isinstance(value, bool):
                     raise ValueError(f"must be true or false, got {value!r}")
@@ -133,7 +147,18 @@ def config_dict(cfg: pb.BatchConfig) -> dict[str, Any]:
         "substep": cfg.substep,
         "compensator": cfg.compensator,
         "omega_b": cfg.omega_b,
+        "scenario": _scenario_dict(cfg),
     }
+
+
+def _scenario_dict(cfg: pb.BatchConfig) -> dict[str, Any] | None:
+    kind = cfg.scenario.WhichOneof("kind") if cfg.HasField("scenario") else None
+    if kind == "tip_in":
+        t = cfg.scenario.tip_in
+        return {"t0": t.t0, "t1": t.t1, "onset": t.onset, "zeta": t.zeta, "omega_n": t.omega_n}
+    if kind == "speed":
+        return {"points": [[p.t, p.v] for p in cfg.scenario.speed.points]}
+    return None
 
 
 def _space(s: pb.SpaceSpec) -> dict[str, Any]:

@@ -505,13 +505,21 @@ fn reset_instance(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, seed: Optio
         inst.model = Some(Arc::new(PiecewiseExact::new(model, ctx.shared.max_substep())));
     }
     let model = *inst.model.as_deref().unwrap_or(ctx.shared).model();
-    let t0 = match cfg.task.family {
-        Family::TipIn => {
+    let t0 = match (&cfg.scenario, cfg.task.family) {
+        (Some(Scenario::TipIn(s)), _) => {
+            inst.scenario = Scenario::TipIn(*s);
+            s.t0
+        }
+        (Some(Scenario::Speed(p)), _) => {
+            inst.scenario = Scenario::Speed(p.clone());
+            0.0
+        }
+        (None, Family::TipIn) => {
             let s = TipInScenario::sample(&mut inst.rng);
             inst.scenario = Scenario::TipIn(s);
             s.t0
         }
-        Family::SpeedTracking => {
+        (None, Family::SpeedTracking) => {
             inst.scenario = Scenario::Speed(SpeedProfile::sample(&mut inst.rng, cfg.episode_seconds + 1.0));
             0.0
         }

@@ -331,3 +331,31 @@ fn compensated_batches_are_deterministic_for_any_thread_count() {
         assert!(a.0.iter().all(|v| v.is_finite()) && a.1.iter().all(|v| v.is_finite()), "{task}");
     }
 }
+
+#[test]
+fn a_fixed_scenario_replaces_the_random_one() {
+    let opts = json!({"scenario": {"t0": 20.0, "t1": 250.0, "onset": 0.3, "zeta": 0.8, "omega_n": 3.0}});
+    let mut env = BatchEnv::new("TipIn-v0", 5, Some(9), &opts, Some(1)).unwrap();
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let k = env.channels().iter().position(|c| c.name == "demand").unwrap();
+    for _ in 0..60 {
+        let a = pass_through_actions(&env, &b.obs);
+        b.step(&mut env, &a).unwrap();
+        let d: Vec<f32> = b.obs.chunks(env.obs_dim()).map(|r| r[k]).collect();
+        assert!(d.iter().all(|v| *v == d[0]), "every instance has the same demand: {d:?}");
+    }
+    // After 0.6 s the pedal has moved from 20 N·m towards 250 N·m.
+    assert!(b.obs[k] > 40.0 && b.obs[k] < 250.0, "{}", b.obs[k]);
+    let speed = json!({"scenario": {"points": [[0, 0], [1, 0], [3, 4]]}});
+    let mut env = BatchEnv::new("SpeedTracking-v0", 2, Some(1), &speed, Some(1)).unwrap();
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let k = env.channels().iter().position(|c| c.name == "speed_ref_1s").unwrap();
+    assert_eq!(b.obs[k], 0.0);
+    for _ in 0..150 {
+        b.step(&mut env, &[0.0, 0.0]).unwrap();
+    }
+    // At t = 1.5 s the reference 1 s ahead (2.5 s) is 3 m/s.
+    assert!((b.obs[k] - 3.0).abs() < 1e-5, "{}", b.obs[k]);
+}

@@ -42,6 +42,18 @@ pub fn config_to_json(c: Option<&pb::BatchConfig>) -> Value {
     put("substep", c.substep.map(Value::from));
     put("compensator", c.compensator.map(Value::from));
     put("omega_b", c.omega_b.map(Value::from));
+    put(
+        "scenario",
+        c.scenario.as_ref().and_then(|s| match &s.kind {
+            Some(pb::scenario::Kind::TipIn(t)) => {
+                Some(json!({"t0": t.t0, "t1": t.t1, "onset": t.onset, "zeta": t.zeta, "omega_n": t.omega_n}))
+            }
+            Some(pb::scenario::Kind::Speed(p)) => {
+                Some(json!({"points": p.points.iter().map(|q| [q.t, q.v]).collect::<Vec<_>>()}))
+            }
+            None => None,
+        }),
+    );
     if let Some(w) = &c.reward_weights {
         let mut wm = Map::new();
         for (k, v) in [("track", w.track), ("jerk", w.jerk), ("torque_rate", w.torque_rate)] {
@@ -112,6 +124,20 @@ pub fn config_to_proto(cfg: &TaskConfig) -> pb::BatchConfig {
         substep: Some(cfg.substep),
         compensator: Some(cfg.compensator),
         omega_b: Some(cfg.omega_b),
+        scenario: cfg.scenario.as_ref().map(|s| pb::Scenario {
+            kind: Some(match s {
+                crate::tasks::Scenario::TipIn(t) => pb::scenario::Kind::TipIn(pb::TipInScenario {
+                    t0: t.t0,
+                    t1: t.t1,
+                    onset: t.onset,
+                    zeta: t.zeta,
+                    omega_n: t.omega_n,
+                }),
+                crate::tasks::Scenario::Speed(p) => pb::scenario::Kind::Speed(pb::SpeedProfile {
+                    points: p.points.iter().map(|&(t, v)| pb::SpeedPoint { t, v }).collect(),
+                }),
+            }),
+        }),
     }
 }
 

@@ -4,7 +4,7 @@
 use serde_json::{Map, Value};
 use thiserror::Error;
 
-use super::{Family, TaskId, channels};
+use super::{Family, Scenario, SpeedProfile, TaskId, TipInScenario, channels};
 use crate::error::ParamError;
 use crate::params::{self, DrivelineParams};
 
@@ -26,7 +26,7 @@ fn invalid(option: &str, message: impl Into<String>) -> ConfigError {
 }
 
 /// Every option a batch accepts.
-pub const OPTION_NAMES: [&str; 13] = [
+pub const OPTION_NAMES: [&str; 14] = [
     "params",
     "randomize",
     "noise",
@@ -40,6 +40,7 @@ pub const OPTION_NAMES: [&str; 13] = [
     "substep",
     "compensator",
     "omega_b",
+    "scenario",
 ];
 
 /// What the observation holds.
@@ -138,6 +139,8 @@ pub struct TaskConfig {
     pub compensator: bool,
     /// The compensator's filter break frequency ωb [rad/s].
     pub omega_b: f64,
+    /// A fixed scenario for every episode instead of a random one (the benchmark's named cases).
+    pub scenario: Option<Scenario>,
 }
 
 /// Parameter randomisation of the robust variants: vehicle inertia ±20 %, backlash gap ×[0.5, 1.5],
@@ -177,6 +180,7 @@ impl TaskConfig {
             substep: 1e-3,
             compensator: false,
             omega_b: crate::compensator::DEFAULT_OMEGA_B,
+            scenario: None,
         }
     }
 
@@ -287,6 +291,7 @@ impl TaskConfig {
             "episode_seconds" => self.episode_seconds = num(v)?,
             "substep" => self.substep = num(v)?,
             "omega_b" => self.omega_b = num(v)?,
+            "scenario" => self.scenario = Some(scenario_from_json(self.task.family, v)?),
             "compensator" => {
                 self.compensator =
                     v.as_bool().ok_or_else(|| invalid(key, format!("must be true or false, got {v}")))?;
@@ -386,7 +391,75 @@ impl TaskConfig {
             "substep": self.substep,
             "compensator": self.compensator,
             "omega_b": self.omega_b,
+            "scenario": self.scenario.as_ref().map(scenario_to_json),
         })
+    }
+}
+
+/// `{"t0", "t1", "onset", "zeta", "omega_n"}` (TipIn) or `{"points": [[t, v], ...]}` (SpeedTracking).
+fn scenario_from_json(family: Family, v: &Value) -> Result<Scenario, ConfigError> {
+    let key = "scenario";
+    let m = v.as_object().ok_or_else(|| invalid(key, "must be an object"))?;
+    match family {
+        Family::TipIn => {
+            let get = |name: &str| -> Result<f64, ConfigError> {
+                m.get(name).and_then(Value::as_f64).filter(|x| x.is_finite()).ok_or_else(|| {
+                    invalid(
+                        key,
+                        format!(
+                            "TipIn needs finite numbers t0, t1, onset, zeta, omega_n; `{name}` is missing or not one"
+                        ),
+                    )
+                })
+            };
+            if let Some(k) = m.keys().find(|k| !["t0", "t1", "onset", "zeta", "omega_n"].contains(&k.as_str())) {
+                return Err(invalid(key, format!("unknown field `{k}` (TipIn: t0, t1, onset, zeta, omega_n)")));
+            }
+            let s = TipInScenario {
+                t0: get("t0")?,
+                t1: get("t1")?,
+                onset: get("onset")?,
+                zeta: get("zeta")?,
+                omega_n: get("omega_n")?,
+            };
+            if s.onset < 0.0 || s.zeta <= 0.0 || s.omega_n <= 0.0 {
+                return Err(invalid(key, "onset must be >= 0 s, zeta and omega_n > 0"));
+            }
+            Ok(Scenario::TipIn(s))
+        }
+        Family::SpeedTracking => {
+            if let Some(k) = m.keys().find(|k| k.as_str() != "points") {
+                return Err(invalid(key, format!("unknown field `{k}` (SpeedTracking: points)")));
+            }
+            let rows = m
+                .get("points")
+                .and_then(Value::as_array)
+                .ok_or_else(|| invalid(key, "SpeedTracking needs `points`: [[t, v], ...]"))?;
+            let mut points = Vec::with_capacity(rows.len());
+            for r in rows {
+                let pair = r.as_array().filter(|a| a.len() == 2).and_then(|a| Some((a[0].as_f64()?, a[1].as_f64()?)));
+                let (t, v) = pair
+                    .filter(|(t, v)| t.is_finite() && v.is_finite())
+                    .ok_or_else(|| invalid(key, format!("point {r}: expected [t, v] finite")))?;
+                points.push((t, v));
+            }
+            if points.first().is_none_or(|p| p.0 != 0.0) || points.windows(2).any(|w| w[1].0 <= w[0].0) {
+                return Err(invalid(key, "points must start at t = 0 with strictly increasing times"));
+            }
+            if points.len() > 100_000 {
+                return Err(invalid(key, "at most 100000 points"));
+            }
+            Ok(Scenario::Speed(SpeedProfile { points }))
+        }
+    }
+}
+
+fn scenario_to_json(s: &Scenario) -> Value {
+    match s {
+        Scenario::TipIn(t) => {
+            serde_json::json!({"t0": t.t0, "t1": t.t1, "onset": t.onset, "zeta": t.zeta, "omega_n": t.omega_n})
+        }
+        Scenario::Speed(p) => serde_json::json!({"points": p.points.iter().map(|&(t, v)| [t, v]).collect::<Vec<_>>()}),
     }
 }
 
@@ -416,7 +489,8 @@ mod tests {
             &json!({"params": {"Ks": 9000}, "randomize": {"Jeq": [0.9, 1.1]}, "noise": {"accel": 0.1},
                     "delay_steps": 2, "lag_tau": 0.03, "control_period": 0.02, "episode_seconds": 2,
                     "reward_weights": {"jerk": 0.5}, "observe": "full", "autoreset_mode": "SameStep",
-                    "compensator": true, "omega_b": 25}),
+                    "compensator": true, "omega_b": 25,
+                    "scenario": {"t0": 10, "t1": 300, "onset": 0.5, "zeta": 0.7, "omega_n": 3}}),
         )
         .unwrap();
         assert_eq!(cfg.params.Ks, 9000.0);
@@ -429,6 +503,10 @@ mod tests {
         assert_eq!(cfg.observe, Observe::Full);
         assert!(cfg.compensator);
         assert_eq!(cfg.omega_b, 25.0);
+        assert!(matches!(cfg.scenario, Some(Scenario::TipIn(s)) if s.t1 == 300.0));
+        assert_eq!(TaskConfig::from_json("TipIn-v0", &cfg.to_json()).unwrap(), cfg);
+        let sp = TaskConfig::from_json("SpeedTracking-v0", &json!({"scenario": {"points": [[0, 0], [2, 5]]}})).unwrap();
+        assert_eq!(TaskConfig::from_json("SpeedTracking-v0", &sp.to_json()).unwrap(), sp);
     }
 
     #[test]
@@ -454,6 +532,10 @@ mod tests {
             (json!({"compensator": 1}), "compensator"),
             (json!({"omega_b": 0}), "omega_b"),
             (json!({"omega_b": "fast"}), "omega_b"),
+            (json!({"scenario": {"t0": 1}}), "scenario"),
+            (json!({"scenario": {"points": [[0, 0]]}}), "scenario"),
+            (json!({"scenario": {"t0": 1, "t1": 2, "onset": -1, "zeta": 1, "omega_n": 1}}), "scenario"),
+            (json!({"scenario": 3}), "scenario"),
             (json!([1, 2]), "config"),
         ];
         for (opts, want) in cases {

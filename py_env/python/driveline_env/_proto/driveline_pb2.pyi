@@ -129,6 +129,42 @@ class Noise(_message.Message):
     std: NoiseStd
     def __init__(self, scale: _Optional[float] = ..., std: _Optional[_Union[NoiseStd, _Mapping]] = ...) -> None: ...
 
+class Scenario(_message.Message):
+    __slots__ = ("tip_in", "speed")
+    TIP_IN_FIELD_NUMBER: _ClassVar[int]
+    SPEED_FIELD_NUMBER: _ClassVar[int]
+    tip_in: TipInScenario
+    speed: SpeedProfile
+    def __init__(self, tip_in: _Optional[_Union[TipInScenario, _Mapping]] = ..., speed: _Optional[_Union[SpeedProfile, _Mapping]] = ...) -> None: ...
+
+class TipInScenario(_message.Message):
+    __slots__ = ("t0", "t1", "onset", "zeta", "omega_n")
+    T0_FIELD_NUMBER: _ClassVar[int]
+    T1_FIELD_NUMBER: _ClassVar[int]
+    ONSET_FIELD_NUMBER: _ClassVar[int]
+    ZETA_FIELD_NUMBER: _ClassVar[int]
+    OMEGA_N_FIELD_NUMBER: _ClassVar[int]
+    t0: float
+    t1: float
+    onset: float
+    zeta: float
+    omega_n: float
+    def __init__(self, t0: _Optional[float] = ..., t1: _Optional[float] = ..., onset: _Optional[float] = ..., zeta: _Optional[float] = ..., omega_n: _Optional[float] = ...) -> None: ...
+
+class SpeedProfile(_message.Message):
+    __slots__ = ("points",)
+    POINTS_FIELD_NUMBER: _ClassVar[int]
+    points: _containers.RepeatedCompositeFieldContainer[SpeedPoint]
+    def __init__(self, points: _Optional[_Iterable[_Union[SpeedPoint, _Mapping]]] = ...) -> None: ...
+
+class SpeedPoint(_message.Message):
+    __slots__ = ("t", "v")
+    T_FIELD_NUMBER: _ClassVar[int]
+    V_FIELD_NUMBER: _ClassVar[int]
+    t: float
+    v: float
+    def __init__(self, t: _Optional[float] = ..., v: _Optional[float] = ...) -> None: ...
+
 class NoiseStd(_message.Message):
     __slots__ = ("std",)
     class StdEntry(_message.Message):
@@ -153,7 +189,7 @@ class RewardWeights(_message.Message):
     def __init__(self, track: _Optional[float] = ..., jerk: _Optional[float] = ..., torque_rate: _Optional[float] = ...) -> None: ...
 
 class BatchConfig(_message.Message):
-    __slots__ = ("params", "randomize", "noise", "delay_steps", "lag_tau", "control_period", "episode_seconds", "reward_weights", "observe", "autoreset_mode", "substep", "compensator", "omega_b")
+    __slots__ = ("params", "randomize", "noise", "delay_steps", "lag_tau", "control_period", "episode_seconds", "reward_weights", "observe", "autoreset_mode", "substep", "compensator", "omega_b", "scenario")
     class ParamsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -174,6 +210,7 @@ class BatchConfig(_message.Message):
     SUBSTEP_FIELD_NUMBER: _ClassVar[int]
     COMPENSATOR_FIELD_NUMBER: _ClassVar[int]
     OMEGA_B_FIELD_NUMBER: _ClassVar[int]
+    SCENARIO_FIELD_NUMBER: _ClassVar[int]
     params: _containers.ScalarMap[str, float]
     randomize: Randomize
     noise: Noise
@@ -187,7 +224,8 @@ class BatchConfig(_message.Message):
     substep: float
     compensator: bool
     omega_b: float
-    def __init__(self, params: _Optional[_Mapping[str, float]] = ..., randomize: _Optional[_Union[Randomize, _Mapping]] = ..., noise: _Optional[_Union[Noise, _Mapping]] = ..., delay_steps: _Optional[int] = ..., lag_tau: _Optional[float] = ..., control_period: _Optional[float] = ..., episode_seconds: _Optional[float] = ..., reward_weights: _Optional[_Union[RewardWeights, _Mapping]] = ..., observe: _Optional[_Union[Observe, str]] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., substep: _Optional[float] = ..., compensator: _Optional[bool] = ..., omega_b: _Optional[float] = ...) -> None: ...
+    scenario: Scenario
+    def __init__(self, params: _Optional[_Mapping[str, float]] = ..., randomize: _Optional[_Union[Randomize, _Mapping]] = ..., noise: _Optional[_Union[Noise, _Mapping]] = ..., delay_steps: _Optional[int] = ..., lag_tau: _Optional[float] = ..., control_period: _Optional[float] = ..., episode_seconds: _Optional[float] = ..., reward_weights: _Optional[_Union[RewardWeights, _Mapping]] = ..., observe: _Optional[_Union[Observe, str]] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., substep: _Optional[float] = ..., compensator: _Optional[bool] = ..., omega_b: _Optional[float] = ..., scenario: _Optional[_Union[Scenario, _Mapping]] = ...) -> None: ...
 
 class GetSpecRequest(_message.Message):
     __slots__ = ("task", "config")
