@@ -1,0 +1,217 @@
+"""Train stable-baselines3 agents (PPO, SAC, TD3) on the driveline tasks.
+
+``python -m driveline_agents.train --task TipIn-v0 --algo ppo --timesteps 400000`` trains on
+``driveline_env.sb3.DrivelineVecEnv`` (in-process, or ``--backend grpc://HOST:PORT``), with
+observation and reward normalisation (``VecNormalize``), evaluation on held-out seeds, optional
+TensorBoard logs and checkpoints, and writes under ``agents/models/NAME/``: ``model.zip``,
+``vecnormalize.pkl`` and ``card.json`` (task, options, algorithm, hyper-parameters, seeds,
+timesteps, wall time, final evaluation). ``load_agent(path, env)`` runs a saved agent behind the
+controllers' interface (``act(obs) -> actions``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ALGOS = ("ppo", "sac", "td3")
+#: Defaults per algorithm (overridable with ``--hp key=value``).
+HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "ppo": {"n_steps": 256, "batch_size": 1024, "learning_rate": 3e-4, "gamma": 0.99, "n_epochs": 10},
+    "sac": {"learning_rate": 3e-4, "batch_size": 256, "gamma": 0.99, "buffer_size": 200_000, "learning_starts": 2000},
+    "td3": {"learning_rate": 1e-3, "batch_size": 256, "gamma": 0.99, "buffer_size": 200_000, "learning_starts": 2000},
+}
+#: Held-out evaluation seeds start here (training instances use seed, seed + 1, ...).
+EVAL_SEED = 1_000_000
+
+
+def _parse_hp(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--hp expects KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def make_model(algo: str, env: Any, seed: int, hp: dict[str, Any], tensorboard: str | None = None) -> Any:
+    import stable_baselines3 as sb3
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
+    kwargs = {**HYPERPARAMS[algo], **hp}
+    cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+    if algo == "td3" and "action_noise" not in kwargs:
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))
+    return cls("MlpPolicy", env, seed=seed, verbose=0, tensorboard_log=tensorboard, device="cpu", **kwargs)
+
+
+class SB3Policy:
+    """A saved agent behind the controllers' interface: ``reset(obs, mask)``, ``act(obs)``."""
+
+    def __init__(self, model: Any, obs_rms: Any, clip_obs: float, eps: float, name: str) -> None:
+        self.model, self.obs_rms, self.clip_obs, self.eps, self.name = model, obs_rms, clip_obs, eps, name
+
+    def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Stateless (MLP policies)."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float64)
+        if self.obs_rms is not None:
+            x = np.clip((x - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.eps), -self.clip_obs, self.clip_obs)
+        a, _ = self.model.predict(x.astype(np.float32), deterministic=True)
+        return np.asarray(a, dtype=np.float32).reshape(len(x), -1)
+
+
+def load_agent(path: Path | str, env: Any = None) -> SB3Policy:
+    """The agent saved in ``path`` (a directory with ``model.zip``, ``vecnormalize.pkl``, ``card.json``)."""
+    import pickle
+
+    import stable_baselines3 as sb3
+
+    path = Path(path)
+    card = json.loads((path / "card.json").read_text())
+    cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[card["algo"]]
+    model = cls.load(path / "model.zip", device="cpu")
+    obs_rms, clip, eps = None, 10.0, 1e-8
+    norm = path / "vecnormalize.pkl"
+    if norm.exists():
+        with norm.open("rb") as f:
+            vn = pickle.load(f)
+        obs_rms, clip, eps = vn.obs_rms, vn.clip_obs, vn.epsilon
+    del env
+    return SB3Policy(model, obs_rms, clip, eps, card.get("name", path.name))
+
+
+def train(
+    task: str,
+    algo: str,
+    timesteps: int,
+    seed: int = 0,
+    n_envs: int = 16,
+    compensator: bool = False,
+    backend: str | None = None,
+    out: Path | None = None,
+    name: str | None = None,
+    hp: dict[str, Any] | None = None,
+    eval_episodes: int = 32,
+    eval_freq: int = 0,
+    checkpoint_freq: int = 0,
+    tensorboard: str | None = None,
+    progress: bool = False,
+    options: dict[str, Any] | None = None,
+    torch_threads: int = 1,
+) -> dict[str, Any]:
+    """Trains one agent and (with ``out``) saves it; returns its card. Torch runs on
+    ``torch_threads`` threads (small MLPs gain nothing from more, and the environment engine
+    wants the cores)."""
+    import torch
+
+    torch.set_num_threads(torch_threads)
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from driveline_agents.evaluate import evaluate
+    from driveline_env.sb3 import DrivelineVecEnv
+
+    opts = {**(options or {}), "compensator": compensator}
+    env = VecNormalize(DrivelineVecEnv(task, n_envs=n_envs, seed=seed, backend=backend, **opts), gamma=0.99)
+    hp = dict(hp or {})
+    model = make_model(algo, env, seed, hp, tensorboard)
+    name = name or f"{algo}_{task.split('-')[0].lower()}{'_comp' if compensator else ''}_s{seed}"
+    target = None if out is None else Path(out) / name
+    callbacks = []
+    eval_env = None
+    if eval_freq > 0:
+        eval_env = VecNormalize(
+            DrivelineVecEnv(task, n_envs=min(eval_episodes, 16), seed=EVAL_SEED, backend=backend, **opts),
+            training=False,
+            norm_reward=False,
+        )
+        callbacks.append(
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=eval_episodes,
+                eval_freq=max(1, eval_freq // n_envs),
+                best_model_save_path=None if target is None else str(target / "best"),
+                deterministic=True,
+                verbose=0,
+            )
+        )
+    if checkpoint_freq > 0 and target is not None:
+        every = max(1, checkpoint_freq // n_envs)
+        callbacks.append(CheckpointCallback(every, str(target / "checkpoints"), name_prefix=algo))
+    start = time.time()
+    model.learn(timesteps, callback=CallbackList(callbacks) if callbacks else None, progress_bar=progress)
+    wall = time.time() - start
+    card: dict[str, Any] = {
+        "name": name,
+        "task": task,
+        "algo": algo,
+        "options": opts,
+        "hyperparameters": {**HYPERPARAMS[algo], **hp},
+        "seed": seed,
+        "n_envs": n_envs,
+        "timesteps": int(model.num_timesteps),
+        "wall_seconds": round(wall, 1),
+        "machine": f"{platform.machine()}, {platform.system()}",
+        "normalize": {"obs": True, "reward": True, "gamma": 0.99},
+        "torch_threads": torch_threads,
+    }
+    if target is not None:
+        target.mkdir(parents=True, exist_ok=True)
+        model.save(target / "model.zip")
+        env.save(str(target / "vecnormalize.pkl"))
+        (target / "card.json").write_text(json.dumps(card, indent=2) + "\n")
+        policy = load_agent(target)
+    else:
+        policy = SB3Policy(model, env.obs_rms, env.clip_obs, env.epsilon, name)
+    score = evaluate(lambda v: policy, task, eval_episodes, seed=EVAL_SEED, backend=backend, **opts)
+    card["evaluation"] = {"episodes": eval_episodes, "seed": EVAL_SEED, **score.as_dict()}
+    if target is not None:
+        (target / "card.json").write_text(json.dumps(card, indent=2) + "\n")
+    env.close()
+    if eval_env is not None:
+        eval_env.close()
+    return card
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m driveline_agents.train", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", default="TipIn-v0")
+    ap.add_argument("--algo", default="ppo", choices=ALGOS)
+    ap.add_argument("--timesteps", type=int, default=400_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-envs", type=int, default=16)
+    ap.add_argument("--compensator", action="store_true")
+    ap.add_argument("--backend", default=None, help="grpc://HOST:PORT (default: in-process)")
+    ap.add_argument("--out", type=Path, default=Path("agents/models"))
+    ap.add_argument("--name", default=None)
+    ap.add_argument("--hp", action="append", default=[], metavar="KEY=VALUE", help="hyper-parameter override")
+    ap.add_argument("--eval-episodes", type=int, default=32)
+    ap.add_argument("--eval-freq", type=int, default=0, help="evaluate every N steps during training (0: off)")
+    ap.add_argument("--checkpoint-freq", type=int, default=0, help="save a checkpoint every N steps (0: off)")
+    ap.add_argument("--tensorboard", default=None, metavar="DIR")
+    ap.add_argument("--progress", action="store_true", help="show a progress bar")
+    a = ap.parse_args(argv)
+    card = train(
+        a.task, a.algo, a.timesteps, a.seed, a.n_envs, a.compensator, a.backend, a.out, a.name,
+        _parse_hp(a.hp), a.eval_episodes, a.eval_freq, a.checkpoint_freq, a.tensorboard, a.progress,
+    )  # fmt: skip
+    print(json.dumps(card, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
