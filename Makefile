@@ -1,6 +1,7 @@
 # The two commands of the README:
 #   make benchmark   build everything needed and run the main job (writes results/: the paper's
-#                    Figs. 3-5, the compensator study, the identified templates and Fig. 9)
+#                    Figs. 3-5, the compensator study, the identified templates and Fig. 9, and the
+#                    controller benchmark)
 #   make test        every test (Rust and Python) plus the lints
 # Both are idempotent: the project-local .venv and the cargo build are reused when up to date.
 
@@ -13,7 +14,7 @@ STAMPS := .stamps
 BIN := target/release/driveline
 RESULTS := results
 
-.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc designs clean
+.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc designs train clean
 
 benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	@mkdir -p $(RESULTS)
@@ -21,6 +22,7 @@ benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	$(BIN) compensator --out $(RESULTS)
 	$(BIN) identify --out $(RESULTS)
 	$(PY) -m driveline_agents.paper_figures $(RESULTS)
+	$(PY) -m driveline_agents.benchmark --out $(RESULTS)
 
 test: build $(STAMPS)/venv $(STAMPS)/py_env lint rust-test py-test
 
@@ -65,6 +67,10 @@ bench-env: $(STAMPS)/py_env
 	$(PY) py_env/benchmarks/bench_env.py
 
 # Accuracy and cost of the integration schemes against the independent reference (README table).
+# The committed RL agents (agents/models), one CPU thread for torch: PPO on TipIn-v0 (~1-2 min).
+train: build $(STAMPS)/py_env
+	$(PY) -m driveline_agents.train --task TipIn-v0 --algo ppo --timesteps 400000 --out agents/models
+
 # The committed QFT designs (agents/designs): the plant alone and the plant behind the compensator.
 designs: build $(STAMPS)/py_env
 	$(PY) -m driveline_agents.qft design --task TipIn-v0 --out agents/designs

@@ -3,9 +3,7 @@ in-process and over gRPC; the anti-jerk controllers beat PassThrough on the defa
 
 from __future__ import annotations
 
-import subprocess
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -25,16 +23,6 @@ def factories() -> dict:
     for d in DESIGNS.values():
         out[d.name] = lambda v, d=d: LoopController.from_design(v, d)
     return out
-
-
-@pytest.fixture(scope="module")
-def server(driveline_bin: Path) -> Iterator[str]:
-    proc = subprocess.Popen([str(driveline_bin), "serve", "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    assert "listening on" in line, line
-    yield line.strip().rsplit(" ", 1)[-1]
-    proc.terminate()
-    assert proc.wait(timeout=10) == 0
 
 
 def test_tustin_matches_the_continuous_response() -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import grpc
@@ -23,21 +22,6 @@ from driveline_env.remote import ResourceExhaustedError
 from driveline_env.sb3 import DrivelineVecEnv
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def server(driveline_bin: Path) -> Iterator[str]:
-    proc = subprocess.Popen(
-        [str(driveline_bin), "serve", "--listen", "127.0.0.1:0", "--max-envs", "5000", "--idle-timeout", "60"],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    line = proc.stdout.readline()
-    assert "listening on" in line, line
-    address = line.strip().rsplit(" ", 1)[-1]
-    yield address
-    proc.terminate()
-    assert proc.wait(timeout=10) == 0
 
 
 def run(venv: DrivelineVectorEnv, steps: int, seed: int) -> list:

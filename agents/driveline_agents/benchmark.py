@@ -1,0 +1,338 @@
+"""The controller benchmark: every controller (and committed agent) on a fixed, seeded scenario suite
+per task, with and without the compensator, scored on ride quality and tracking.
+
+``python -m driveline_agents.benchmark [--tasks ...] [--controllers ...] [--episodes N]
+[--backend grpc://...] [--out results]`` writes ``benchmark.md`` (tables, best per column in
+bold), ``benchmark.csv``, ``benchmark.json`` and PNGs (tip-in responses of every controller on one
+axis; jerk vs tracking trade-off). Suite per task: ``episodes`` random scenarios (seeds 0, 1, ...)
+plus named cases (TipIn: the paper's 50/100/400 N·m step tip-ins from rest, a tip-out and a
+coast → drive lash crossing; SpeedTracking: a stop-and-go cycle), each run batched through one
+``DrivelineVectorEnv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from driveline_agents import metrics
+from driveline_env import DrivelineVectorEnv
+
+#: A step tip-in: the pedal filter fast enough to be a step at the 10 ms control period.
+STEP = {"zeta": 1.0, "omega_n": 60.0}
+NAMED: dict[str, dict[str, dict[str, Any]]] = {
+    "TipIn": {
+        "tip-in 50 N·m": {"t0": 0.0, "t1": 50.0, "onset": 0.2, **STEP},
+        "tip-in 100 N·m": {"t0": 0.0, "t1": 100.0, "onset": 0.2, **STEP},
+        "tip-in 400 N·m": {"t0": 0.0, "t1": 400.0, "onset": 0.2, **STEP},
+        "tip-out 150 → −50 N·m": {"t0": 150.0, "t1": -50.0, "onset": 0.5, "zeta": 1.0, "omega_n": 8.0},
+        "coast → drive −40 → 150 N·m": {"t0": -40.0, "t1": 150.0, "onset": 0.5, "zeta": 0.8, "omega_n": 5.0},
+    },
+    "SpeedTracking": {
+        "stop-and-go": {
+            "points": [[0, 0], [1, 0], [5, 5], [9, 5], [12, 0], [15, 0], [20, 7], [24, 7], [28, 2], [30, 2]]
+        },
+    },
+}
+#: The named case whose acceleration the response plot shows, per family.
+PLOT_CASE = {"TipIn": "tip-in 100 N·m", "SpeedTracking": "stop-and-go"}
+#: Columns of the result, in order (mean and std over scenarios of each).
+METRICS = (
+    "reward",
+    "rms_jerk",
+    "peak_jerk",
+    "vdv",
+    "tracking_rmse",
+    "response_time",
+    "overshoot",
+    "rms_torque_rate",
+)
+#: Higher is better only for the reward.
+HIGHER_IS_BETTER = {"reward"}
+
+
+def family(task: str) -> str:
+    return "TipIn" if task.startswith("TipIn") else "SpeedTracking"
+
+
+@dataclass
+class Episode:
+    """Per-period signals of one episode."""
+
+    t: np.ndarray
+    accel: np.ndarray
+    reference: np.ndarray
+    jerk_rms_sq: np.ndarray
+    jerk_peak: np.ndarray
+    command: np.ndarray
+    reward: float
+    track_error_sq: np.ndarray
+
+
+def run_batch(make: Callable[[DrivelineVectorEnv], Any], task: str, n: int, seed: int, **opts: Any) -> list[Episode]:
+    """``n`` episodes (one per instance) of ``task``; returns their traces."""
+    venv = DrivelineVectorEnv(task, n, **opts)
+    try:
+        ctrl = make(venv)
+        obs, _ = venv.reset(seed=seed)
+        ctrl.reset(obs)
+        lo, hi = venv.spec_dict.get("torque_limits", (-100.0, 400.0))
+        rows: dict[str, list[np.ndarray]] = {
+            k: [] for k in ("accel", "reference", "jerk_rms_sq", "jerk_peak", "cmd", "track")
+        }
+        rew = np.zeros(n)
+        done = np.zeros(n, dtype=bool)
+        steps = np.zeros(n, dtype=int)
+        while not done.all():
+            a = ctrl.act(obs)
+            obs, r, term, trunc, info = venv.step(a)
+            live = ~done
+            rew[live] += r[live]
+            steps[live] += 1
+            rows["accel"].append(info["accel"])
+            rows["reference"].append(info["reference"])
+            rows["jerk_rms_sq"].append(info["jerk_rms_sq"])
+            rows["jerk_peak"].append(info["jerk_peak"])
+            rows["cmd"].append(lo + (np.clip(a[:, 0], -1, 1) + 1) * 0.5 * (hi - lo))
+            rows["track"].append(info["track_error_sq"])
+            done |= term | trunc
+        period = float(venv.spec_dict["control_period"])
+    finally:
+        venv.close()
+    arr = {k: np.stack(v, axis=1) for k, v in rows.items()}
+    out = []
+    for i in range(n):
+        m = steps[i]
+        out.append(
+            Episode(
+                np.arange(1, m + 1) * period,
+                arr["accel"][i, :m],
+                arr["reference"][i, :m],
+                arr["jerk_rms_sq"][i, :m],
+                arr["jerk_peak"][i, :m],
+                arr["cmd"][i, :m],
+                float(rew[i]),
+                arr["track"][i, :m],
+            )
+        )
+    return out
+
+
+def score(ep: Episode, fam: str, period: float) -> dict[str, float]:
+    """The metrics of one episode (TipIn response time and overshoot of the acceleration towards the
+    reference's extreme after the pedal moves; NaN for SpeedTracking)."""
+    out = {
+        "reward": ep.reward,
+        "rms_jerk": float(np.sqrt(np.mean(ep.jerk_rms_sq))),
+        "peak_jerk": float(np.max(ep.jerk_peak)),
+        "vdv": metrics.vdv(ep.accel, period),
+        "tracking_rmse": float(np.sqrt(np.mean(ep.track_error_sq))),
+        "rms_torque_rate": metrics.rms_rate(ep.command, period),
+        "response_time": float("nan"),
+        "overshoot": float("nan"),
+    }
+    if fam == "TipIn":
+        ref = ep.reference
+        k = int(np.argmax(np.abs(ref - ref[0])))
+        y0, y1 = float(ref[0]), float(ref[k])
+        if abs(y1 - y0) > 0.05:
+            out["response_time"] = metrics.response_time(ep.t, ep.accel, y0, y1)
+            out["overshoot"] = metrics.overshoot(ep.accel, y0, y1)
+    return out
+
+
+def controllers(
+    designs: str = "agents/designs", models: str = "agents/models"
+) -> dict[str, tuple[Callable, bool | None, str | None]]:
+    """Name → (factory, the compensator setting it is bound to or None for both, the task family it
+    is bound to or None for all). A trained agent runs on its task's family (nominal and robust)
+    with the compensator setting it was trained with."""
+    from driveline_agents.evaluate import controller_factories
+
+    out: dict[str, tuple[Callable, bool | None, str | None]] = {}
+    for name, make in controller_factories(designs).items():
+        out[name] = (make, None, None)
+    for card in sorted(Path(models).glob("*/card.json")):
+        from driveline_agents.train import load_agent
+
+        c = json.loads(card.read_text())
+        agent = load_agent(card.parent)
+        bound = bool(c["options"].get("compensator", False))
+        out[c["name"]] = (lambda v, agent=agent: agent, bound, family(c["task"]))
+    return out
+
+
+def run(
+    tasks: list[str],
+    names: list[str] | None,
+    episodes: int,
+    backend: str | None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Every (controller, task, compensator) cell: metrics mean and std over the suite."""
+    from tqdm import tqdm
+
+    table = controllers()
+    if names:
+        unknown = [n for n in names if n not in table]
+        if unknown:
+            raise SystemExit(f"unknown controllers {unknown}; known: {', '.join(table)}")
+        table = {n: table[n] for n in names}
+    cells = [
+        (name, task, comp)
+        for task in tasks
+        for name, (_, bound, fam) in table.items()
+        for comp in (False, True)
+        if (bound is None or bound == comp) and (fam is None or fam == family(task))
+    ]
+    results = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for name, task, comp in tqdm(cells, desc="benchmark", disable=not progress):
+            make = table[name][0]
+            fam = family(task)
+            opts: dict[str, Any] = {"compensator": comp, "backend": backend}
+            eps = run_batch(make, task, episodes, 0, **opts)
+            named = []
+            for case, scenario in NAMED[fam].items():
+                named += [(case, e) for e in run_batch(make, task, 1, 0, scenario=scenario, **opts)]
+            period = 0.01
+            rows = [score(e, fam, period) for e in eps] + [score(e, fam, period) for _, e in named]
+            mean = {
+                m: float(np.nanmean([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
+                for m in METRICS
+            }
+            std = {
+                m: float(np.nanstd([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
+                for m in METRICS
+            }
+            results.append(
+                {
+                    "controller": name,
+                    "task": task,
+                    "compensator": comp,
+                    "scenarios": len(rows),
+                    "mean": mean,
+                    "std": std,
+                    "named": {case: score(e, fam, period) for case, e in named},
+                    # The trace the response plot shows (left out of the JSON).
+                    "_trace": next(((e.t, e.accel, e.reference) for c, e in named if c == PLOT_CASE[fam]), None),
+                }
+            )
+    return results
+
+
+def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:
+    """Per task: the named case's acceleration for every controller on one axis, and the jerk vs
+    tracking trade-off of every cell."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for task in dict.fromkeys(r["task"] for r in results):
+        rows = [r for r in results if r["task"] == task]
+        fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+        ref_drawn = False
+        for r in rows:
+            if r.get("_trace") is None:
+                continue
+            t, a, ref = r["_trace"]
+            if not ref_drawn:
+                ax.plot(t, ref, "k--", lw=1.2, label="reference")
+                ref_drawn = True
+            ax.plot(t, a, lw=0.9, label=f"{r['controller']} ({'comp' if r['compensator'] else 'no comp'})")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("vehicle acceleration [m/s²]")
+        ax.set_title(f"{task}: {PLOT_CASE[family(task)]}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, ncol=2)
+        fig.tight_layout()
+        p = out / f"benchmark_{task.split('-')[0].lower()}_response.png"
+        fig.savefig(p)
+        plt.close(fig)
+        paths.append(p)
+        fig, ax = plt.subplots(figsize=(6.5, 4.5), dpi=110)
+        for r in rows:
+            ax.plot(r["mean"]["tracking_rmse"], r["mean"]["rms_jerk"], "o" if r["compensator"] else "s")
+            ax.annotate(
+                f"{r['controller']}{'+c' if r['compensator'] else ''}",
+                (r["mean"]["tracking_rmse"], r["mean"]["rms_jerk"]),
+                fontsize=6,
+            )
+        ax.set_xlabel("tracking RMSE")
+        ax.set_ylabel("RMS jerk [m/s³]")
+        ax.set_title(f"{task}: jerk vs tracking (o: with compensator, □: without)")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        p = out / f"benchmark_{task.split('-')[0].lower()}_tradeoff.png"
+        fig.savefig(p)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def write(results: list[dict[str, Any]], out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    plain = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
+    (out / "benchmark.json").write_text(json.dumps(plain, indent=1) + "\n")
+    with (out / "benchmark.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            ["controller", "task", "compensator", "scenarios"] + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")]
+        )
+        for r in results:
+            w.writerow(
+                [r["controller"], r["task"], r["compensator"], r["scenarios"]]
+                + [f"{r[s][m]:.6g}" for m in METRICS for s in ("mean", "std")]
+            )
+    lines = ["# Benchmark\n", "Mean ± std over each task's suite; best per column in **bold**.\n"]
+    for task in dict.fromkeys(r["task"] for r in results):
+        rows = [r for r in results if r["task"] == task]
+        lines.append(f"\n## {task}\n")
+        lines.append("| controller | compensator | " + " | ".join(METRICS) + " |")
+        lines.append("|---|---|" + "---|" * len(METRICS))
+        best = {}
+        for m in METRICS:
+            vals = [r["mean"][m] for r in rows if np.isfinite(r["mean"][m])]
+            if vals:
+                best[m] = max(vals) if m in HIGHER_IS_BETTER else min(vals)
+        for r in rows:
+            cells = []
+            for m in METRICS:
+                v, s = r["mean"][m], r["std"][m]
+                txt = "—" if not np.isfinite(v) else f"{v:.3g} ± {s:.2g}"
+                cells.append(f"**{txt}**" if m in best and v == best[m] else txt)
+            lines.append(f"| {r['controller']} | {'on' if r['compensator'] else 'off'} | " + " | ".join(cells) + " |")
+    (out / "benchmark.md").write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m driveline_agents.benchmark", description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--tasks", nargs="+", default=["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0", "SpeedTrackingRobust-v0"]
+    )
+    ap.add_argument("--controllers", nargs="+", default=None)
+    ap.add_argument("--episodes", type=int, default=32)
+    ap.add_argument("--backend", default=None)
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    results = run(a.tasks, a.controllers, a.episodes, a.backend, progress=not a.no_progress)
+    write(results, a.out)
+    pngs = plot(results, a.out)
+    print(f"wrote {a.out}/benchmark.md, .csv, .json and {len(pngs)} PNGs")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
