@@ -118,6 +118,13 @@ def train(
     wants the cores)."""
     import torch
 
+    if tensorboard is not None:
+        try:
+            import tensorboard as _tb  # noqa: F401
+        except ImportError:
+            raise SystemExit(
+                "--tensorboard needs the tensorboard package: pip install 'driveline_agents[tensorboard]'"
+            ) from None
     torch.set_num_threads(torch_threads)
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
