@@ -34,7 +34,7 @@ from driveline_agents.plant import WHEEL_SPEED, LinearPlant
 
 #: Engine-speed, transmission, coupling and wheel indices of the speed differences an anti-jerk
 #: regulator damps (relative motion: zero when the driveline moves rigidly).
-_RELATIVE = ((3, 4, 1.0), (4, 5, None), (5, 6, 1.0))
+_RELATIVE = ((3, 4), (4, 5), (5, 6))
 
 
 class Controller:
@@ -314,7 +314,7 @@ class LQG(Controller):
         self.ad, self.bd = p.discretize(self.period)
         tr = p.tr
         rows = []
-        for i, j, _ in _RELATIVE:
+        for i, j in _RELATIVE:
             c = np.zeros(7)
             # Speeds on the engine side are reflected to the wheel side through the gear ratio.
             c[i] = 1.0 / tr if i <= 4 else 1.0

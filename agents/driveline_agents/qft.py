@@ -225,14 +225,12 @@ class Bounds:
 def compute_bounds(
     plants: PlantSet,
     specs: Sequence[Spec],
-    controller_at: Callable[[np.ndarray], np.ndarray] | None = None,
     phases: np.ndarray | None = None,
     gains_db: np.ndarray | None = None,
 ) -> Bounds:
     """Bounds of every specification at every design frequency on a grid (default: phase −360° to 0°
     in 2° steps, magnitude −60 to +60 dB in 0.5 dB steps). The control-effort bound needs the
     controller's magnitude, which for a grid point is ``|L0| / |P0|``."""
-    del controller_at
     ph = np.arange(-360.0, 0.1, 2.0) if phases is None else np.asarray(phases, dtype=float)
     g = np.arange(-60.0, 60.01, 0.5) if gains_db is None else np.asarray(gains_db, dtype=float)
     l0 = 10 ** (g[None, :] / 20) * np.exp(1j * np.deg2rad(ph[:, None]))  # (phases, gains)

@@ -74,7 +74,7 @@ class SB3Policy:
         return np.asarray(a, dtype=np.float32).reshape(len(x), -1)
 
 
-def load_agent(path: Path | str, env: Any = None) -> SB3Policy:
+def load_agent(path: Path | str) -> SB3Policy:
     """The agent saved in ``path`` (a directory with ``model.zip``, ``vecnormalize.pkl``, ``card.json``)."""
     import pickle
 
@@ -90,7 +90,6 @@ def load_agent(path: Path | str, env: Any = None) -> SB3Policy:
         with norm.open("rb") as f:
             vn = pickle.load(f)
         obs_rms, clip, eps = vn.obs_rms, vn.clip_obs, vn.epsilon
-    del env
     return SB3Policy(model, obs_rms, clip, eps, card.get("name", path.name))
 
 

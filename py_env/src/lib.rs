@@ -372,10 +372,18 @@ fn parametric_frf<'py>(
     let set = py
         .detach(|| driveline::templates::parametric_responses(&base, &list, levels, w, output))
         .map_err(PyValueError::new_err)?;
-    let (n, m) = (set.len(), w.len());
+    complex_matrix(py, &set, w.len())
+}
+
+/// `[row][column]` complex values as (real, imaginary) arrays of shape (rows, `cols`).
+fn complex_matrix<'py>(
+    py: Python<'py>,
+    set: &[Vec<nalgebra::Complex<f64>>],
+    cols: usize,
+) -> PyResult<ComplexMatrix<'py>> {
     let re: Vec<f64> = set.iter().flat_map(|r| r.iter().map(|c| c.re)).collect();
     let im: Vec<f64> = set.iter().flat_map(|r| r.iter().map(|c| c.im)).collect();
-    Ok((to_2d(py, re, n, m)?, to_2d(py, im, n, m)?))
+    Ok((to_2d(py, re, set.len(), cols)?, to_2d(py, im, set.len(), cols)?))
 }
 
 /// The paper's input grid: `levels³` tuples (amplitude [N·m], ζ, ωn [rad/s]).
@@ -430,10 +438,7 @@ fn identified_frf<'py>(
     let set = py
         .detach(|| driveline::templates::identified_responses(&base, kind, comp, &inputs, w, &settings))
         .map_err(PyValueError::new_err)?;
-    let (n, m) = (set.len(), w.len());
-    let re: Vec<f64> = set.iter().flat_map(|r| r.iter().map(|c| c.re)).collect();
-    let im: Vec<f64> = set.iter().flat_map(|r| r.iter().map(|c| c.im)).collect();
-    Ok((to_2d(py, re, n, m)?, to_2d(py, im, n, m)?))
+    complex_matrix(py, &set, w.len())
 }
 
 /// The linearised twin at rest, `dx/dt = A x + b·te` (drag linearised at zero speed), the output rows
