@@ -158,6 +158,25 @@ impl InputProfile {
     }
 }
 
+/// Unit-step response of `ωn² / (s² + 2ζωn s + ωn²)` and its time derivative at `tau` ≥ 0.
+pub fn second_order_step_state(zeta: f64, omega_n: f64, tau: f64) -> (f64, f64) {
+    let wt = omega_n * tau;
+    if (zeta - 1.0).abs() < 1e-6 {
+        let e = (-wt).exp();
+        (1.0 - e * (1.0 + wt), omega_n * wt * e)
+    } else if zeta < 1.0 {
+        let root = (1.0 - zeta * zeta).sqrt();
+        let (sin, cos) = (root * wt).sin_cos();
+        let e = (-zeta * wt).exp();
+        (1.0 - e * (cos + zeta / root * sin), omega_n / root * e * sin)
+    } else {
+        let root = (zeta * zeta - 1.0).sqrt();
+        let (s1, s2) = (-(zeta - root), -(zeta + root));
+        let (e1, e2) = ((s1 * wt).exp(), (s2 * wt).exp());
+        (1.0 + (s2 * e1 - s1 * e2) / (s1 - s2), omega_n * (e1 - e2) / (2.0 * root))
+    }
+}
+
 /// Unit-step response of `ωn² / (s² + 2ζωn s + ωn²)` at time `tau` ≥ 0.
 pub fn second_order_step(zeta: f64, omega_n: f64, tau: f64) -> f64 {
     let wt = omega_n * tau;

@@ -26,8 +26,8 @@ use crate::rigid::RigidDriveline;
 use crate::rng::Rng;
 use crate::steady::steady_state;
 use crate::tasks::{
-    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, Scenario, SpeedProfile, TORQUE_LIMITS, TaskConfig,
-    TipInScenario, channels,
+    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS,
+    TaskConfig, TipInScenario, channels,
 };
 
 /// Instances per structure-of-arrays block.
@@ -123,6 +123,8 @@ struct Instance {
     model: Option<Arc<PiecewiseExact>>,
     rigid: RigidDriveline,
     scenario: Scenario,
+    /// The TipIn pedal filter's transition over half a substep (the demand's sampling grid).
+    pedal: PedalTransition,
     /// Episode time [s] and control periods elapsed.
     t: f64,
     steps: u32,
@@ -220,11 +222,13 @@ impl BatchEnv {
         let nominal_rigid = RigidDriveline::of(&model);
         let channels = channels(cfg.task.family, cfg.observe);
         let base = seed.unwrap_or_else(entropy_seed);
+        let blank_pedal = TipInScenario { t0: 0.0, t1: 0.0, onset: 0.0, zeta: 1.0, omega_n: 1.0 };
         let blank = Instance {
             rng: Rng::new(0),
             model: None,
             rigid: nominal_rigid,
-            scenario: Scenario::TipIn(TipInScenario { t0: 0.0, t1: 0.0, onset: 0.0, zeta: 1.0, omega_n: 1.0 }),
+            scenario: Scenario::TipIn(blank_pedal),
+            pedal: PedalTransition::new(&blank_pedal, 0.5 * h),
             t: 0.0,
             steps: 0,
             ended: true,
@@ -524,6 +528,9 @@ fn reset_instance(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, seed: Optio
             0.0
         }
     };
+    if let Scenario::TipIn(s) = &inst.scenario {
+        inst.pedal = PedalTransition::new(s, 0.5 * ctx.h);
+    }
     *x = steady_state(&model, t0).unwrap_or_else(|_| State::zeros());
     inst.w_rigid = x[idx::WHEEL_SPEED];
     inst.t = 0.0;
@@ -539,7 +546,11 @@ fn reset_instance(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, seed: Optio
         inst.comp = c.start(&nominal);
     }
     let out = model.outputs(x);
-    observe(ctx, inst, x, out.accel, out.jerk, obs);
+    let demand = match &inst.scenario {
+        Scenario::TipIn(s) => s.demand(0.0),
+        Scenario::Speed(_) => 0.0,
+    };
+    observe(ctx, inst, x, out.accel, out.jerk, demand, obs);
 }
 
 /// Maps an action in [−1, 1] (clipped) onto the engine torque limits.
@@ -561,11 +572,12 @@ fn clip_torque(te: f64) -> f64 {
     te.clamp(TORQUE_LIMITS.0, TORQUE_LIMITS.1)
 }
 
-/// The tracking reference at time `t`: rigid acceleration (TipIn) or reference speed.
+/// The tracking reference at time `t`: rigid acceleration under the (TipIn) demand `demand`, or
+/// the reference speed.
 #[inline]
-fn reference(inst: &Instance, t: f64) -> f64 {
+fn reference(inst: &Instance, t: f64, demand: f64) -> f64 {
     match &inst.scenario {
-        Scenario::TipIn(s) => inst.rigid.accel(inst.w_rigid, clip_torque(s.demand(t))),
+        Scenario::TipIn(_) => inst.rigid.accel(inst.w_rigid, clip_torque(demand)),
         Scenario::Speed(p) => p.value(t),
     }
 }
@@ -599,15 +611,20 @@ fn step_instance(
         Family::TipIn => o.accel,
         Family::SpeedTracking => o.vehicle_speed,
     };
+    // The TipIn demand on the half-substep grid (the rigid reference is advanced on the midpoints).
+    let mut pedal = match &inst.scenario {
+        Scenario::TipIn(s) => Some(s.sampler(&inst.pedal, inst.t)),
+        Scenario::Speed(_) => None,
+    };
     let start = model.outputs(x);
-    let mut e_prev = track_signal(&start) - reference(inst, inst.t);
+    let mut demand = pedal.as_ref().map_or(0.0, |p| p.value());
+    let mut e_prev = track_signal(&start) - reference(inst, inst.t, demand);
     let mut j_prev = start.jerk;
     let (mut e_sq, mut j_sq, mut j_peak) = (0.0, 0.0, j_prev.abs());
     let mut end = start;
     let (decay_half, decay) = if lag > 0.0 { ((-0.5 * h / lag).exp(), (-h / lag).exp()) } else { (0.0, 0.0) };
     let mut te_now = te0;
     for k in 0..n_sub {
-        let tk = inst.t + k as f64 * h;
         if let Some(c) = ctx.comp {
             // The compensator answers the command every substep. Its inverse includes the actuator
             // lag: it asks for the torque that brings the lagged engine torque to its demand within
@@ -623,11 +640,14 @@ fn step_instance(
                 if lag > 0.0 { applied + (te0 - applied) * (-((k as f64 + 0.5) * h) / lag).exp() } else { applied };
             integ.advance(x, h, te);
         }
-        if let Scenario::TipIn(s) = &inst.scenario {
-            inst.rigid.advance(&mut inst.w_rigid, h, clip_torque(s.demand(tk + 0.5 * h)));
+        if let Some(p) = pedal.as_mut() {
+            p.advance();
+            inst.rigid.advance(&mut inst.w_rigid, h, clip_torque(p.value()));
+            p.advance();
+            demand = p.value();
         }
         end = model.outputs(x);
-        let e = track_signal(&end) - reference(inst, tk + h);
+        let e = track_signal(&end) - reference(inst, inst.t + (k + 1) as f64 * h, demand);
         e_sq += 0.5 * (e_prev * e_prev + e * e) * h;
         j_sq += 0.5 * (j_prev * j_prev + end.jerk * end.jerk) * h;
         j_peak = j_peak.max(end.jerk.abs());
@@ -668,17 +688,17 @@ fn step_instance(
         terms[2],
         end.accel,
         end.vehicle_speed,
-        reference(inst, inst.t),
+        reference(inst, inst.t, demand),
         inst.te,
         0.0,
     ]);
-    observe(ctx, inst, x, end.accel, end.jerk, obs);
+    observe(ctx, inst, x, end.accel, end.jerk, demand, obs);
     (terms.iter().sum(), false, truncated)
 }
 
 /// Writes the observation of the current instant (measured channels with noise), clipped into
-/// the channel bounds.
-fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64, obs: &mut [f32]) {
+/// the channel bounds; `demand` is the TipIn driver's demand now (unused for SpeedTracking).
+fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64, demand: f64, obs: &mut [f32]) {
     let cfg = ctx.cfg;
     let t = inst.t;
     let rw = inst.rigid.rw;
@@ -688,13 +708,13 @@ fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64,
     };
     let mut vals = [0.0f64; 17];
     let base = match &inst.scenario {
-        Scenario::TipIn(s) => {
+        Scenario::TipIn(_) => {
             vals[0] = noisy(0, x[idx::ENGINE_SPEED], &mut inst.rng);
             vals[1] = noisy(1, x[idx::WHEEL_SPEED], &mut inst.rng);
             vals[2] = noisy(2, accel, &mut inst.rng);
             vals[3] = noisy(3, jerk, &mut inst.rng);
-            vals[4] = clip_torque(s.demand(t));
-            vals[5] = reference(inst, t);
+            vals[4] = clip_torque(demand);
+            vals[5] = inst.rigid.accel(inst.w_rigid, vals[4]);
             vals[6] = inst.prev_cmd;
             7
         }

@@ -285,11 +285,11 @@ fn first_positive(q: impl Fn(f64) -> f64) -> Option<f64> {
 }
 
 /// Per-mode propagators over one substep length: the precomputed table when the length is the
-/// integrator's own substep, otherwise computed on first use.
+/// integrator's own substep, otherwise computed on first use (allocated only then).
 struct Propagators<'a> {
     fixed: Option<&'a [Option<ModePropagator>]>,
-    local: [Option<ModePropagator>; Mode::COUNT],
     dt: f64,
+    cache: Vec<Option<ModePropagator>>,
 }
 
 impl Propagators<'_> {
@@ -299,7 +299,10 @@ impl Propagators<'_> {
         if let Some(Some(p)) = self.fixed.map(|t| &t[i]) {
             return p;
         }
-        self.local[i].get_or_insert_with(|| ModePropagator::new(model, mode, self.dt))
+        if self.cache.is_empty() {
+            self.cache.resize(Mode::COUNT, None);
+        }
+        self.cache[i].get_or_insert_with(|| ModePropagator::new(model, mode, self.dt))
     }
 }
 
@@ -311,7 +314,7 @@ impl Integrator for PiecewiseExact {
         let n = substeps(dt, self.h);
         let hs = dt / n as f64;
         let own = (hs - self.h).abs() <= 1e-12 * self.h;
-        let mut props = Propagators { fixed: own.then_some(self.table.as_slice()), local: Default::default(), dt: hs };
+        let mut props = Propagators { fixed: own.then_some(self.table.as_slice()), dt: hs, cache: Vec::new() };
         for _ in 0..n {
             if !x.iter().all(|v| v.is_finite()) {
                 return;

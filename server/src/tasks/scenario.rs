@@ -1,7 +1,9 @@
 //! Per-episode scenarios: the driver's pedal for TipIn, the speed reference for SpeedTracking,
 //! both drawn from an instance's own RNG at reset.
 
-use crate::input::second_order_step;
+use nalgebra::Matrix2;
+
+use crate::input::{second_order_step, second_order_step_state};
 use crate::rigid::RigidDriveline;
 use crate::rng::Rng;
 
@@ -41,6 +43,77 @@ impl TipInScenario {
             self.t0
         } else {
             self.t0 + (self.t1 - self.t0) * second_order_step(self.zeta, self.omega_n, t - self.onset)
+        }
+    }
+
+    /// A sampler of the demand on the grid `t, t + dt, t + 2 dt, ...` (see [`PedalSampler`]).
+    #[inline]
+    pub fn sampler(&self, transition: &PedalTransition, t: f64) -> PedalSampler {
+        let mut s =
+            PedalSampler { t, dt: transition.dt, m: transition.m, y: 0.0, dy: 0.0, moving: false, scenario: *self };
+        s.sync();
+        s
+    }
+}
+
+/// The exact transition of the pedal filter's state `(y − 1, y')` over `dt` (`e^{A dt}` of the
+/// filter's companion matrix), computed once per episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PedalTransition {
+    dt: f64,
+    m: Matrix2<f64>,
+}
+
+impl PedalTransition {
+    pub fn new(s: &TipInScenario, dt: f64) -> Self {
+        let w = s.omega_n;
+        let a = Matrix2::new(0.0, 1.0, -w * w, -2.0 * s.zeta * w);
+        Self { dt, m: (a * dt).exp() }
+    }
+}
+
+/// The demand at successive grid points, by the filter's exact transition instead of the
+/// closed form (one `exp`/`sin_cos` per period instead of one per sample; agrees with
+/// [`TipInScenario::demand`] to rounding).
+#[derive(Clone, Copy, Debug)]
+pub struct PedalSampler {
+    t: f64,
+    dt: f64,
+    m: Matrix2<f64>,
+    /// Filter state `(y − 1, y')` at `t` once the pedal moves.
+    y: f64,
+    dy: f64,
+    moving: bool,
+    scenario: TipInScenario,
+}
+
+impl PedalSampler {
+    fn sync(&mut self) {
+        let s = &self.scenario;
+        self.moving = self.t >= s.onset;
+        if self.moving {
+            let (y, dy) = second_order_step_state(s.zeta, s.omega_n, self.t - s.onset);
+            (self.y, self.dy) = (y - 1.0, dy);
+        }
+    }
+
+    /// The demand at the current grid point.
+    #[inline]
+    pub fn value(&self) -> f64 {
+        let s = &self.scenario;
+        if self.moving { s.t1 + (s.t1 - s.t0) * self.y } else { s.t0 }
+    }
+
+    /// Moves to the next grid point.
+    #[inline]
+    pub fn advance(&mut self) {
+        self.t += self.dt;
+        if self.moving {
+            let (y, dy) = (self.y, self.dy);
+            self.y = self.m[(0, 0)] * y + self.m[(0, 1)] * dy;
+            self.dy = self.m[(1, 0)] * y + self.m[(1, 1)] * dy;
+        } else if self.t >= self.scenario.onset {
+            self.sync();
         }
     }
 }
@@ -147,6 +220,28 @@ mod tests {
             assert!((s.demand(60.0) - s.t1).abs() < 1e-6);
         }
         assert!((900..1100).contains(&fast), "{fast}");
+    }
+
+    #[test]
+    fn pedal_sampler_follows_the_closed_form() {
+        let mut rng = Rng::new(9);
+        let mut cases: Vec<TipInScenario> = (0..200).map(|_| TipInScenario::sample(&mut rng)).collect();
+        // Critically damped and exactly-on-grid onsets too.
+        cases.push(TipInScenario { t0: 10.0, t1: 300.0, onset: 0.5, zeta: 1.0, omega_n: 3.0 });
+        cases.push(TipInScenario { t0: 100.0, t1: -50.0, onset: 0.25, zeta: 1.2, omega_n: 19.0 });
+        for s in cases {
+            let dt = 5e-4;
+            // One sampler per 10 ms period over 5 s, as the batch engine uses it.
+            for period in 0..500 {
+                let t = period as f64 * 0.01;
+                let mut sampler = s.sampler(&PedalTransition::new(&s, dt), t);
+                for j in 0..=20 {
+                    let want = s.demand(t + j as f64 * dt);
+                    assert!((sampler.value() - want).abs() < 1e-9 * (1.0 + want.abs()), "{s:?} t={t} j={j}");
+                    sampler.advance();
+                }
+            }
+        }
     }
 
     #[test]
