@@ -31,6 +31,37 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
 EVAL_SEED = 1_000_000
 
 
+def residual_torque(obs: np.ndarray, actions: np.ndarray, spec: dict[str, Any], scale: float) -> np.ndarray:
+    """The environment actions for agent actions in [−1, 1] read as corrections of up to ``scale``
+    N·m on the driver's demand (``residual``: the agent starts from the pass-through baseline,
+    which the off-policy learners' random exploration otherwise never finds)."""
+    names = list(spec["observation"]["names"])
+    lo, hi = (float(v) for v in spec.get("torque_limits", (-100.0, 400.0)))
+    demand = np.asarray(obs, dtype=float)[:, names.index("demand")]
+    te = demand + scale * np.clip(np.asarray(actions, dtype=float).reshape(len(demand)), -1.0, 1.0)
+    return np.clip(2.0 * (te - lo) / (hi - lo) - 1.0, -1.0, 1.0).astype(np.float32).reshape(-1, 1)
+
+
+def residual_env(venv: Any, scale: float) -> Any:
+    """``venv`` (a ``DrivelineVecEnv``) with residual actions (see ``residual_torque``)."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class ResidualAction(VecEnvWrapper):
+        def reset(self) -> np.ndarray:
+            self._obs = self.venv.reset()
+            return self._obs
+
+        def step_async(self, actions: np.ndarray) -> None:
+            self.venv.step_async(residual_torque(self._obs, actions, self.venv.spec_dict, scale))
+
+        def step_wait(self) -> Any:
+            obs, rew, done, infos = self.venv.step_wait()
+            self._obs = obs
+            return obs, rew, done, infos
+
+    return ResidualAction(venv)
+
+
 def _parse_hp(items: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
@@ -52,26 +83,38 @@ def make_model(algo: str, env: Any, seed: int, hp: dict[str, Any], tensorboard: 
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
     kwargs = {**HYPERPARAMS[algo], **hp}
     cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
-    if algo == "td3" and "action_noise" not in kwargs:
-        kwargs["action_noise"] = NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))
+    if algo == "td3":
+        # ``action_noise``: the standard deviation of TD3's Gaussian exploration noise.
+        std = float(kwargs.pop("action_noise", 0.1))
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(1), std * np.ones(1))
     return cls("MlpPolicy", env, seed=seed, verbose=0, tensorboard_log=tensorboard, device="cpu", **kwargs)
 
 
 class SB3Policy:
     """A saved agent behind the controllers' interface: ``reset(obs, mask)``, ``act(obs)``."""
 
-    def __init__(self, model: Any, obs_rms: Any, clip_obs: float, eps: float, name: str) -> None:
+    def __init__(
+        self, model: Any, obs_rms: Any, clip_obs: float, eps: float, name: str, residual: float = 0.0,
+        spec: dict[str, Any] | None = None,
+    ) -> None:  # fmt: skip
         self.model, self.obs_rms, self.clip_obs, self.eps, self.name = model, obs_rms, clip_obs, eps, name
+        self.residual, self.spec = residual, spec
 
     def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
         """Stateless (MLP policies)."""
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        x = np.asarray(obs, dtype=np.float64)
+        raw = np.asarray(obs, dtype=np.float64)
+        x = raw
         if self.obs_rms is not None:
             x = np.clip((x - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.eps), -self.clip_obs, self.clip_obs)
         a, _ = self.model.predict(x.astype(np.float32), deterministic=True)
-        return np.asarray(a, dtype=np.float32).reshape(len(x), -1)
+        a = np.asarray(a, dtype=np.float32).reshape(len(x), -1)
+        if self.residual:
+            if self.spec is None:
+                raise ValueError("a residual agent needs the task's spec")
+            return residual_torque(raw, a, self.spec, self.residual)
+        return a
 
 
 def load_agent(path: Path | str) -> SB3Policy:
@@ -90,7 +133,15 @@ def load_agent(path: Path | str) -> SB3Policy:
         with norm.open("rb") as f:
             vn = pickle.load(f)
         obs_rms, clip, eps = vn.obs_rms, vn.clip_obs, vn.epsilon
-    return SB3Policy(model, obs_rms, clip, eps, card.get("name", path.name))
+    residual = float(card.get("residual", 0.0))
+    spec = None
+    if residual:
+        from driveline_env.envs import DrivelineVectorEnv
+
+        venv = DrivelineVectorEnv(card["task"], 1, **card.get("options", {}))
+        spec = venv.spec_dict
+        venv.close()
+    return SB3Policy(model, obs_rms, clip, eps, card.get("name", path.name), residual, spec)
 
 
 def train(
@@ -111,10 +162,12 @@ def train(
     progress: bool = False,
     options: dict[str, Any] | None = None,
     torch_threads: int = 1,
+    residual: float = 0.0,
 ) -> dict[str, Any]:
     """Trains one agent and (with ``out``) saves it; returns its card. Torch runs on
     ``torch_threads`` threads (small MLPs gain nothing from more, and the environment engine
-    wants the cores)."""
+    wants the cores). ``residual`` > 0: actions are corrections of up to that many N·m on the
+    driver's demand (see ``residual_torque``)."""
     import torch
 
     if tensorboard is not None:
@@ -132,7 +185,12 @@ def train(
     from driveline_env.sb3 import DrivelineVecEnv
 
     opts = {**(options or {}), "compensator": compensator}
-    env = VecNormalize(DrivelineVecEnv(task, n_envs=n_envs, seed=seed, backend=backend, **opts), gamma=0.99)
+
+    def make_env(n: int, s: int) -> Any:
+        base = DrivelineVecEnv(task, n_envs=n, seed=s, backend=backend, **opts)
+        return residual_env(base, residual) if residual else base
+
+    env = VecNormalize(make_env(n_envs, seed), gamma=0.99)
     hp = dict(hp or {})
     model = make_model(algo, env, seed, hp, tensorboard)
     name = name or f"{algo}_{task.split('-')[0].lower()}{'_comp' if compensator else ''}_s{seed}"
@@ -141,7 +199,7 @@ def train(
     eval_env = None
     if eval_freq > 0:
         eval_env = VecNormalize(
-            DrivelineVecEnv(task, n_envs=min(eval_episodes, 16), seed=EVAL_SEED, backend=backend, **opts),
+            make_env(min(eval_episodes, 16), EVAL_SEED),
             training=False,
             norm_reward=False,
         )
@@ -174,6 +232,7 @@ def train(
         "machine": f"{platform.machine()}, {platform.system()}",
         "normalize": {"obs": True, "reward": True, "gamma": 0.99},
         "torch_threads": torch_threads,
+        "residual": residual,
     }
     if target is not None:
         target.mkdir(parents=True, exist_ok=True)
@@ -182,7 +241,8 @@ def train(
         (target / "card.json").write_text(json.dumps(card, indent=2) + "\n")
         policy = load_agent(target)
     else:
-        policy = SB3Policy(model, env.obs_rms, env.clip_obs, env.epsilon, name)
+        spec = (env.venv.venv if residual else env.venv).spec_dict
+        policy = SB3Policy(model, env.obs_rms, env.clip_obs, env.epsilon, name, residual, spec)
     score = evaluate(lambda v: policy, task, eval_episodes, seed=EVAL_SEED, backend=backend, **opts)
     card["evaluation"] = {"episodes": eval_episodes, "seed": EVAL_SEED, **score.as_dict()}
     if target is not None:
@@ -210,10 +270,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint-freq", type=int, default=0, help="save a checkpoint every N steps (0: off)")
     ap.add_argument("--tensorboard", default=None, metavar="DIR")
     ap.add_argument("--progress", action="store_true", help="show a progress bar")
+    ap.add_argument(
+        "--residual", type=float, default=0.0, metavar="NM",
+        help="actions correct the driver's demand by up to NM N·m (0: actions are the torque itself)",
+    )  # fmt: skip
     a = ap.parse_args(argv)
     card = train(
         a.task, a.algo, a.timesteps, a.seed, a.n_envs, a.compensator, a.backend, a.out, a.name,
         _parse_hp(a.hp), a.eval_episodes, a.eval_freq, a.checkpoint_freq, a.tensorboard, a.progress,
+        residual=a.residual,
     )  # fmt: skip
     print(json.dumps(card, indent=2))
     return 0
