@@ -67,9 +67,13 @@ bench-env: $(STAMPS)/py_env
 	$(PY) py_env/benchmarks/bench_env.py
 
 # Accuracy and cost of the integration schemes against the independent reference (README table).
-# The committed RL agents (agents/models), one CPU thread for torch: PPO on TipIn-v0 (~1-2 min).
+# The committed RL agents (agents/models), one CPU thread for torch, TipIn-v0: PPO (400 k steps,
+# ~2 min), SAC and TD3 (100 k steps with residual actions on the demand, ~2 and ~4 min).
 train: build $(STAMPS)/py_env
 	$(PY) -m driveline_agents.train --task TipIn-v0 --algo ppo --timesteps 400000 --out agents/models
+	$(PY) -m driveline_agents.train --task TipIn-v0 --algo sac --timesteps 100000 --residual 100 --out agents/models
+	$(PY) -m driveline_agents.train --task TipIn-v0 --algo td3 --timesteps 100000 --residual 50 \
+		--hp gradient_steps=2 --hp action_noise=0.2 --out agents/models
 
 # The committed QFT designs (agents/designs): the plant alone and the plant behind the compensator.
 designs: build $(STAMPS)/py_env

@@ -84,6 +84,10 @@ pub struct Driveline {
     pub kind: ModelKind,
     pub clutch: SpringLaw,
     pub backlash: SpringLaw,
+    /// Derived constants of the hot paths: the drag factor `½ Cd ρ A rw³` and `1/Jeq`, `1/Jco`.
+    drag: f64,
+    inv_jeq: f64,
+    inv_jco: f64,
 }
 
 impl Driveline {
@@ -98,7 +102,14 @@ impl Driveline {
             ),
             ModelKind::Linear => (SpringLaw::Linear { k: p.Kcl }, SpringLaw::Linear { k: p.Kbl }),
         };
-        Ok(Self { params, kind, clutch, backlash })
+        let (drag, inv_jeq, inv_jco) = (p.drag_coefficient(), 1.0 / p.Jeq, 1.0 / p.Jco);
+        Ok(Self { params, kind, clutch, backlash, drag, inv_jeq, inv_jco })
+    }
+
+    /// The drag factor `½ Cd ρ A rw³` [N·m·s²/rad²].
+    #[inline]
+    pub fn drag_coefficient(&self) -> f64 {
+        self.drag
     }
 
     /// The same plant's other twin.
@@ -206,10 +217,10 @@ impl Driveline {
         let t_ts = self.backlash.torque(x[BACKLASH_TWIST]);
         let rel = x[COUPLING_SPEED] - w;
         let t_w = p.Cs * rel + p.Ks * x[SHAFT_TWIST];
-        let dw = (t_w - p.drag_torque(w) - p.beq * w) / p.Jeq;
-        let dco = (t_ts - t_w - p.bco * x[COUPLING_SPEED]) / p.Jco;
+        let dw = (t_w - self.drag * w * w.abs() - p.beq * w) * self.inv_jeq;
+        let dco = (t_ts - t_w - p.bco * x[COUPLING_SPEED]) * self.inv_jco;
         let dt_w = p.Cs * (dco - dw) + p.Ks * rel;
-        let ddw = (dt_w - 2.0 * p.drag_coefficient() * w.abs() * dw - p.beq * dw) / p.Jeq;
+        let ddw = (dt_w - 2.0 * self.drag * w.abs() * dw - p.beq * dw) * self.inv_jeq;
         Outputs { accel: p.rw * dw, jerk: p.rw * ddw, vehicle_speed: p.rw * w, shaft_torque: t_w }
     }
 

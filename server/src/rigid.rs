@@ -18,14 +18,18 @@ pub struct RigidDriveline {
     pub tr: f64,
     /// Wheel radius [m].
     pub rw: f64,
+    /// `1 / inertia`.
+    inv_inertia: f64,
 }
 
 impl RigidDriveline {
     /// The rigid counterpart of `model`.
     pub fn of(model: &Driveline) -> Self {
         let p = &model.params;
+        let inertia = p.Jeq + p.Jco + (p.Je + p.Jt) * p.tr * p.tr;
         Self {
-            inertia: p.Jeq + p.Jco + (p.Je + p.Jt) * p.tr * p.tr,
+            inertia,
+            inv_inertia: 1.0 / inertia,
             damping: reflected_damping(model),
             drag: p.drag_coefficient(),
             tr: p.tr,
@@ -36,7 +40,7 @@ impl RigidDriveline {
     /// `dωw/dt` [rad/s²].
     #[inline]
     pub fn wheel_accel(&self, omega_w: f64, te: f64) -> f64 {
-        (self.tr * te - self.damping * omega_w - self.drag * omega_w * omega_w.abs()) / self.inertia
+        (self.tr * te - self.damping * omega_w - self.drag * omega_w * omega_w.abs()) * self.inv_inertia
     }
 
     /// Vehicle acceleration [m/s²].
@@ -47,8 +51,9 @@ impl RigidDriveline {
 
     /// Advances the wheel speed by `dt` under held `te` (RK4 in substeps of at most 10 ms: the
     /// model's only time constant is about 1.2 s, so this is accurate to ~1e-10).
+    #[inline]
     pub fn advance(&self, omega_w: &mut f64, dt: f64, te: f64) {
-        let n = crate::integrator::substeps(dt, 0.01);
+        let n = if dt <= 0.01 { 1 } else { crate::integrator::substeps(dt, 0.01) };
         let h = dt / n as f64;
         for _ in 0..n {
             let w = *omega_w;

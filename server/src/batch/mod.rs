@@ -633,12 +633,12 @@ fn step_instance(
             let ask = if lag > 0.0 { c.clip((demand - te_now * decay) / (1.0 - decay)) } else { demand };
             let te = ask + (te_now - ask) * decay_half;
             te_now = ask + (te_now - ask) * decay;
-            integ.advance(x, h, te);
+            integ.substep_own(x, te);
             c.advance(&mut inst.comp, h, applied, te);
         } else {
             let te =
                 if lag > 0.0 { applied + (te0 - applied) * (-((k as f64 + 0.5) * h) / lag).exp() } else { applied };
-            integ.advance(x, h, te);
+            integ.substep_own(x, te);
         }
         if let Some(p) = pedal.as_mut() {
             p.advance();

@@ -53,9 +53,11 @@ impl ModePropagator {
     pub fn apply(&self, drag: f64, x: &State, te: f64) -> State {
         let w = idx::WHEEL_SPEED;
         let tl0 = drag * x[w] * x[w].abs();
-        let pred = self.phi * x + self.gc + self.gb * te - self.gd * tl0;
+        let mut pred = State::from_fn(|r, _| self.gc[r] + self.gb[r] * te - self.gd[r] * tl0);
+        pred.gemv(1.0, &self.phi, x, 1.0);
         let tl1 = drag * pred[w] * pred[w].abs();
-        pred - self.gd * (0.5 * (tl1 - tl0))
+        pred.axpy(-0.5 * (tl1 - tl0), &self.gd, 1.0);
+        pred
     }
 }
 
@@ -101,6 +103,8 @@ pub struct PiecewiseExact {
     /// Propagators over `h`, indexed by [`Mode::index`]; `None` for modes this twin cannot reach.
     table: Vec<Option<ModePropagator>>,
     locate_events: bool,
+    /// `1 / tr` (the backlash twist rate, in the hot path).
+    inv_tr: f64,
 }
 
 impl PiecewiseExact {
@@ -110,7 +114,7 @@ impl PiecewiseExact {
     /// The integrator for `model` with substeps of at most `h` seconds.
     pub fn new(model: Driveline, h: f64) -> Self {
         let table = Self::table_for(&model, h);
-        Self { model, h, table, locate_events: true }
+        Self { model, h, table, locate_events: true, inv_tr: 1.0 / model.params.tr }
     }
 
     /// Takes each substep wholly in the mode it starts in (no switch location); only for
@@ -133,10 +137,11 @@ impl PiecewiseExact {
     fn twist_rate(&self, element: Element, x: &State) -> f64 {
         match element {
             Element::Clutch => x[idx::ENGINE_SPEED] - x[idx::TRANS_SPEED],
-            Element::Backlash => x[idx::TRANS_SPEED] / self.model.params.tr - x[idx::COUPLING_SPEED],
+            Element::Backlash => x[idx::TRANS_SPEED] * self.inv_tr - x[idx::COUPLING_SPEED],
         }
     }
 
+    #[inline]
     fn law(&self, element: Element) -> &SpringLaw {
         match element {
             Element::Clutch => &self.model.clutch,
@@ -147,7 +152,7 @@ impl PiecewiseExact {
     /// One substep of length `hs` from `x`, with `full` giving the propagator over `hs` per mode.
     #[inline]
     fn substep(&self, x: &mut State, hs: f64, te: f64, full: &mut Propagators<'_>) {
-        let drag = self.model.params.drag_coefficient();
+        let drag = self.model.drag_coefficient();
         let mut mode = self.model.mode_of(x);
         let first = full.get(&self.model, mode).apply(drag, x, te);
         if !self.locate_events {
@@ -188,7 +193,25 @@ impl PiecewiseExact {
 
     /// The earliest region exit of either element on the segment `x0 → x1` of length `h`, judged
     /// on each twist's cubic Hermite interpolant (exact endpoints and rates).
+    #[inline]
     fn first_exit(&self, mode: Mode, x0: &State, x1: &State, h: f64) -> Option<Exit> {
+        // The common case, inline: both twists end in their regions and move monotonically.
+        let quiet = Element::BOTH.iter().all(|&element| {
+            let law = self.law(element);
+            let region = match element {
+                Element::Clutch => mode.clutch,
+                Element::Backlash => mode.backlash,
+            };
+            let i = element.twist_index();
+            matches!(law, SpringLaw::Linear { .. })
+                || (law.region(x1[i]) == region && self.twist_rate(element, x0) * self.twist_rate(element, x1) >= 0.0)
+        });
+        if quiet { None } else { self.first_exit_slow(mode, x0, x1, h) }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn first_exit_slow(&self, mode: Mode, x0: &State, x1: &State, h: f64) -> Option<Exit> {
         let mut best: Option<Exit> = None;
         for element in Element::BOTH {
             let law = self.law(element);
@@ -224,7 +247,7 @@ impl PiecewiseExact {
     /// refining the time by Newton's method on the exact twist; returns `(time, state)` with the
     /// twist placed on the boundary.
     fn propagate_to_exit(&self, mode: Mode, x: &State, te: f64, rem: f64, exit: Exit) -> (f64, State) {
-        let drag = self.model.params.drag_coefficient();
+        let drag = self.model.drag_coefficient();
         let i = exit.element.twist_index();
         let tol = 1e-13 + 1e-10 * exit.boundary.abs();
         let mut tau = exit.s * rem;
@@ -303,6 +326,17 @@ impl Propagators<'_> {
             self.cache.resize(Mode::COUNT, None);
         }
         self.cache[i].get_or_insert_with(|| ModePropagator::new(model, mode, self.dt))
+    }
+}
+
+impl PiecewiseExact {
+    /// One substep of the integrator's own length `h` (the batch engine's inner loop: no
+    /// substep count, no table lookup indirection).
+    #[inline]
+    pub fn substep_own(&self, x: &mut State, te: f64) {
+        if x.iter().all(|v| v.is_finite()) {
+            self.substep(x, self.h, te, &mut Propagators { fixed: Some(&self.table), dt: self.h, cache: Vec::new() });
+        }
     }
 }
 
