@@ -29,9 +29,8 @@ def test_short_training_saves_a_reproducible_agent(algo: str, residual: float, t
 
 
 def test_residual_actions_correct_the_demand() -> None:
-    from driveline_env import DrivelineVectorEnv
-
     from driveline_agents.train import residual_torque
+    from driveline_env import DrivelineVectorEnv
 
     venv = DrivelineVectorEnv("TipIn-v0", 3)
     try:
