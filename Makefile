@@ -14,7 +14,7 @@ STAMPS := .stamps
 BIN := target/release/driveline
 RESULTS := results
 
-.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc designs train clean
+.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc bench-perf designs train clean
 
 benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	@mkdir -p $(RESULTS)
@@ -62,6 +62,11 @@ py-test: build $(STAMPS)/venv $(STAMPS)/py_env
 bench-grpc: build $(STAMPS)/py_env
 	$(PY) py_env/benchmarks/bench_grpc.py
 
+# Every performance figure with its baselines from the same run -> results/performance.md
+# (about 3 min; --quick for a short run).
+bench-perf: build $(STAMPS)/py_env
+	$(PY) py_env/benchmarks/bench_perf.py --out $(RESULTS)/performance.md
+
 # Python-path throughput: vector env, gymnasium.make, NumPy baseline (README table).
 bench-env: $(STAMPS)/py_env
 	$(PY) py_env/benchmarks/bench_env.py
@@ -85,7 +90,7 @@ accuracy:
 
 # criterion: one 10 ms control period of one instance (README figure).
 bench-rust:
-	cargo bench -p driveline --bench step
+	cargo bench -p driveline --bench step --bench batch
 
 clean:
 	rm -rf $(STAMPS) $(VENV) target

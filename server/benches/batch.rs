@@ -10,7 +10,7 @@ use serde_json::json;
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("batch_step");
     for (task, options) in [("TipIn-v0", json!({})), ("TipIn-v0+comp", json!({"compensator": true}))] {
-        for (n, threads) in [(1, 1), (1024, 1), (1024, 2), (4096, 2)] {
+        for (n, threads) in [(1, 1), (1024, 1), (1024, 2), (4096, 1), (4096, 2)] {
             let mut env = BatchEnv::new("TipIn-v0", n, Some(0), &options, Some(threads)).unwrap();
             let mut buf = StepBuffers::for_env(&env);
             env.reset(None, None, &mut buf.obs).unwrap();

@@ -116,10 +116,10 @@ def config_proto(options: Mapping[str, Any]) -> pb.BatchConfig:
                     cfg.scenario.tip_in.SetInParent()
                     for name, v in value.items():
                         setattr(cfg.scenario.tip_in, name, float(v))
-            elif key == "compensator":
+            elif key in ("compensator", "noop_model"):
                 if not isinstance(value, bool):
                     raise ValueError(f"must be true or false, got {value!r}")
-                cfg.compensator = value
+                setattr(cfg, key, value)
             else:
                 setattr(cfg, key, float(value))
         except (TypeError, ValueError, AttributeError) as e:
@@ -148,6 +148,7 @@ def config_dict(cfg: pb.BatchConfig) -> dict[str, Any]:
         "compensator": cfg.compensator,
         "omega_b": cfg.omega_b,
         "scenario": _scenario_dict(cfg),
+        "noop_model": cfg.noop_model,
     }
 
 

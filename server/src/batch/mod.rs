@@ -360,7 +360,7 @@ impl BatchEnv {
         // Chunks of whole blocks: about one per thread, none for small batches.
         let blocks = n.div_ceil(LANES);
         let parallel = self.pool.is_some() && n >= MIN_PARALLEL;
-        let chunk_blocks = if parallel { blocks.div_ceil(self.threads * 2).max(1) } else { blocks };
+        let chunk_blocks = if parallel { blocks.div_ceil(self.threads * 32).max(1) } else { blocks };
         let ci = chunk_blocks * LANES;
         let (final_obs, final_mask) = match out.final_obs {
             Some((o, m)) => (Some(o), Some(m)),
@@ -463,7 +463,11 @@ impl Job<'_> {
                     m[i] = false;
                 }
             } else {
-                let (reward, terminated, truncated) = step_instance(ctx, inst, &mut x, self.act[i], last, info);
+                let (reward, terminated, truncated) = if ctx.cfg.noop_model {
+                    noop_step(ctx, inst, info)
+                } else {
+                    step_instance(ctx, inst, &mut x, self.act[i], last, info)
+                };
                 self.rew[i] = reward;
                 self.term[i] = terminated;
                 self.trunc[i] = truncated;
@@ -694,6 +698,15 @@ fn step_instance(
     ]);
     observe(ctx, inst, x, end.accel, end.jerk, demand, obs);
     (terms.iter().sum(), false, truncated)
+}
+
+/// The `noop_model` step: only the episode clock moves (what is left is the framework's cost).
+#[inline]
+fn noop_step(ctx: &Ctx<'_>, inst: &mut Instance, info: &mut [f64]) -> (f64, bool, bool) {
+    inst.t += ctx.h * ctx.n_sub as f64;
+    inst.steps += 1;
+    info.fill(0.0);
+    (0.0, false, inst.steps as usize >= ctx.cfg.episode_steps())
 }
 
 /// Writes the observation of the current instant (measured channels with noise), clipped into

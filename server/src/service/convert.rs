@@ -42,6 +42,7 @@ pub fn config_to_json(c: Option<&pb::BatchConfig>) -> Value {
     put("substep", c.substep.map(Value::from));
     put("compensator", c.compensator.map(Value::from));
     put("omega_b", c.omega_b.map(Value::from));
+    put("noop_model", c.noop_model.map(Value::from));
     put(
         "scenario",
         c.scenario.as_ref().and_then(|s| match &s.kind {
@@ -124,6 +125,7 @@ pub fn config_to_proto(cfg: &TaskConfig) -> pb::BatchConfig {
         substep: Some(cfg.substep),
         compensator: Some(cfg.compensator),
         omega_b: Some(cfg.omega_b),
+        noop_model: Some(cfg.noop_model),
         scenario: cfg.scenario.as_ref().map(|s| pb::Scenario {
             kind: Some(match s {
                 crate::tasks::Scenario::TipIn(t) => pb::scenario::Kind::TipIn(pb::TipInScenario {

@@ -26,7 +26,7 @@ fn invalid(option: &str, message: impl Into<String>) -> ConfigError {
 }
 
 /// Every option a batch accepts.
-pub const OPTION_NAMES: [&str; 14] = [
+pub const OPTION_NAMES: [&str; 15] = [
     "params",
     "randomize",
     "noise",
@@ -41,6 +41,7 @@ pub const OPTION_NAMES: [&str; 14] = [
     "compensator",
     "omega_b",
     "scenario",
+    "noop_model",
 ];
 
 /// What the observation holds.
@@ -141,6 +142,9 @@ pub struct TaskConfig {
     pub omega_b: f64,
     /// A fixed scenario for every episode instead of a random one (the benchmark's named cases).
     pub scenario: Option<Scenario>,
+    /// Benchmarking only: skip the plant and the task dynamics (the state stays at its reset
+    /// value, reward 0, episodes still time out), so a step costs only the framework around it.
+    pub noop_model: bool,
 }
 
 /// Parameter randomisation of the robust variants: vehicle inertia ±20 %, backlash gap ×[0.5, 1.5],
@@ -181,6 +185,7 @@ impl TaskConfig {
             compensator: false,
             omega_b: crate::compensator::DEFAULT_OMEGA_B,
             scenario: None,
+            noop_model: false,
         }
     }
 
@@ -296,6 +301,9 @@ impl TaskConfig {
                 self.compensator =
                     v.as_bool().ok_or_else(|| invalid(key, format!("must be true or false, got {v}")))?;
             }
+            "noop_model" => {
+                self.noop_model = v.as_bool().ok_or_else(|| invalid(key, format!("must be true or false, got {v}")))?;
+            }
             "reward_weights" => {
                 let m = v.as_object().ok_or_else(|| invalid(key, "must be an object with track, jerk, torque_rate"))?;
                 for (name, w) in m {
@@ -392,6 +400,7 @@ impl TaskConfig {
             "compensator": self.compensator,
             "omega_b": self.omega_b,
             "scenario": self.scenario.as_ref().map(scenario_to_json),
+            "noop_model": self.noop_model,
         })
     }
 }

@@ -189,7 +189,7 @@ class RewardWeights(_message.Message):
     def __init__(self, track: _Optional[float] = ..., jerk: _Optional[float] = ..., torque_rate: _Optional[float] = ...) -> None: ...
 
 class BatchConfig(_message.Message):
-    __slots__ = ("params", "randomize", "noise", "delay_steps", "lag_tau", "control_period", "episode_seconds", "reward_weights", "observe", "autoreset_mode", "substep", "compensator", "omega_b", "scenario")
+    __slots__ = ("params", "randomize", "noise", "delay_steps", "lag_tau", "control_period", "episode_seconds", "reward_weights", "observe", "autoreset_mode", "substep", "compensator", "omega_b", "scenario", "noop_model")
     class ParamsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -211,6 +211,7 @@ class BatchConfig(_message.Message):
     COMPENSATOR_FIELD_NUMBER: _ClassVar[int]
     OMEGA_B_FIELD_NUMBER: _ClassVar[int]
     SCENARIO_FIELD_NUMBER: _ClassVar[int]
+    NOOP_MODEL_FIELD_NUMBER: _ClassVar[int]
     params: _containers.ScalarMap[str, float]
     randomize: Randomize
     noise: Noise
@@ -225,7 +226,8 @@ class BatchConfig(_message.Message):
     compensator: bool
     omega_b: float
     scenario: Scenario
-    def __init__(self, params: _Optional[_Mapping[str, float]] = ..., randomize: _Optional[_Union[Randomize, _Mapping]] = ..., noise: _Optional[_Union[Noise, _Mapping]] = ..., delay_steps: _Optional[int] = ..., lag_tau: _Optional[float] = ..., control_period: _Optional[float] = ..., episode_seconds: _Optional[float] = ..., reward_weights: _Optional[_Union[RewardWeights, _Mapping]] = ..., observe: _Optional[_Union[Observe, str]] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., substep: _Optional[float] = ..., compensator: _Optional[bool] = ..., omega_b: _Optional[float] = ..., scenario: _Optional[_Union[Scenario, _Mapping]] = ...) -> None: ...
+    noop_model: bool
+    def __init__(self, params: _Optional[_Mapping[str, float]] = ..., randomize: _Optional[_Union[Randomize, _Mapping]] = ..., noise: _Optional[_Union[Noise, _Mapping]] = ..., delay_steps: _Optional[int] = ..., lag_tau: _Optional[float] = ..., control_period: _Optional[float] = ..., episode_seconds: _Optional[float] = ..., reward_weights: _Optional[_Union[RewardWeights, _Mapping]] = ..., observe: _Optional[_Union[Observe, str]] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., substep: _Optional[float] = ..., compensator: _Optional[bool] = ..., omega_b: _Optional[float] = ..., scenario: _Optional[_Union[Scenario, _Mapping]] = ..., noop_model: _Optional[bool] = ...) -> None: ...
 
 class GetSpecRequest(_message.Message):
     __slots__ = ("task", "config")

@@ -1,0 +1,283 @@
+"""Every performance figure of the engine with its baseline from the same run, as one table.
+
+    .venv/bin/python py_env/benchmarks/bench_perf.py [--quick] [--out results/performance.md]
+
+(`make bench-perf`). One env-step = one instance advanced by one 10 ms control period of
+TipIn-v0 (compensator off unless stated), random actions in [−1, 1] (what exploration does;
+they cross the lash often, the engine's slow path). Baselines, all in this process: the NumPy
+implementation (``numpy_driveline.py``, RK4 at 0.2 ms, its largest stable step, plant only),
+a per-instance Python Gymnasium env of the same model (``python_gym_driveline.py``) in
+Gymnasium's ``SyncVectorEnv``, and the in-process engine for the gRPC figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+from numpy_driveline import NumpyDriveline  # noqa: E402
+from python_gym_driveline import PyTipInEnv  # noqa: E402
+
+import driveline_env  # noqa: E402
+from driveline_env import _core  # noqa: E402
+from driveline_env.remote import RemoteBatch  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def rate(step, n: int, min_time: float) -> float:
+    """env-steps/s of ``step(k)`` (one call = n env-steps), timed for at least ``min_time`` s."""
+    step(0)
+    k, start = 1, time.perf_counter()
+    while (elapsed := time.perf_counter() - start) < min_time or k < 4:
+        step(k)
+        k += 1
+    return (k - 1) * n / elapsed
+
+
+def random_actions(n: int, shape_1: bool = True) -> np.ndarray:
+    a = np.random.default_rng(0).uniform(-1, 1, (32, n)).astype(np.float32)
+    return a[..., None] if shape_1 else a
+
+
+def vector_rate(n: int, t: float, threads: int | None = None, **options) -> float:
+    venv = driveline_env.DrivelineVectorEnv("TipIn-v0", n, threads=threads, **options)
+    venv.reset(seed=0)
+    acts = random_actions(n)
+    try:
+        return rate(lambda k: venv.step(acts[k % 32]), n, t)
+    finally:
+        venv.close()
+
+
+def numpy_rate(n: int, t: float) -> float:
+    base = NumpyDriveline(n)
+    te = np.random.default_rng(0).uniform(-100, 400, (32, n))
+    return rate(lambda k: base.step(te[k % 32]), n, t)
+
+
+def rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def memory_per_instance(n: int) -> float:
+    before = rss_bytes()
+    venv = driveline_env.DrivelineVectorEnv("TipIn-v0", n)
+    venv.reset(seed=0)
+    out = venv.step(np.zeros((n, 1), np.float32))
+    used = rss_bytes() - before
+    del out
+    venv.close()
+    return used / n
+
+
+def grpc_figures(t: float) -> dict[str, float]:
+    binary = ROOT / "target" / "release" / "driveline"
+    server = subprocess.Popen([str(binary), "serve", "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE, text=True)
+    try:
+        address = server.stdout.readline().strip().rsplit(" ", 1)[-1]
+        out: dict[str, float] = {}
+        n = 1024
+        acts = random_actions(n, shape_1=False)
+        local = _core.BatchEnv("TipIn-v0", n, 0, "{}", None)
+        local.reset(None, None)
+        out["inproc_1024"] = rate(lambda k: local.step(acts[k % 32]), n, t)
+        remote = RemoteBatch(address, "TipIn-v0", n, {}, seed=0, stream=True)
+        remote.reset()
+        out["stream_1024"] = rate(lambda k: remote.step(acts[k % 32]), n, t)
+        remote.close()
+        one = random_actions(1, shape_1=False)
+        remote = RemoteBatch(address, "TipIn-v0", 1, {}, seed=0, stream=True)
+        remote.reset()
+        lat = []
+        for k in range(max(200, int(t * 1000))):
+            t0 = time.perf_counter()
+            remote.step(one[k % 32])
+            lat.append(time.perf_counter() - t0)
+        remote.close()
+        out["rtt_1_us"] = float(np.median(lat) * 1e6)
+        return out
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+def ppo_env_fraction(timesteps: int) -> tuple[float, float]:
+    """(fraction of PPO's wall time spent inside the env, wall seconds) for 64 envs."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    from driveline_env.sb3 import DrivelineVecEnv
+
+    torch.set_num_threads(1)
+
+    class Timed(VecEnvWrapper):
+        spent = 0.0
+
+        def reset(self):
+            t0 = time.perf_counter()
+            obs = self.venv.reset()
+            Timed.spent += time.perf_counter() - t0
+            return obs
+
+        def step_wait(self):
+            t0 = time.perf_counter()
+            out = self.venv.step_wait()
+            Timed.spent += time.perf_counter() - t0
+            return out
+
+        def step_async(self, actions):
+            t0 = time.perf_counter()
+            self.venv.step_async(actions)
+            Timed.spent += time.perf_counter() - t0
+
+    env = Timed(DrivelineVecEnv("TipIn-v0", n_envs=64, seed=0))
+    model = PPO("MlpPolicy", env, n_steps=256, batch_size=1024, n_epochs=10, seed=0, device="cpu", verbose=0)
+    start = time.perf_counter()
+    model.learn(timesteps)
+    wall = time.perf_counter() - start
+    env.close()
+    return Timed.spent / wall, wall
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="short timings, small PPO run, 100 k instances for memory")
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "performance.md")
+    a = ap.parse_args()
+    t = 0.5 if a.quick else 2.0
+    rows: list[tuple[str, str, str, str, bool | None]] = []
+
+    def row(figure: str, value: str, target: str, baseline: str, met: bool | None) -> None:
+        rows.append((figure, value, target, baseline, met))
+        print(f"{figure}: {value} (target {target}; {baseline}) {'' if met is None else ('met' if met else 'MISSED')}")
+
+    for n in (1024, 4096):
+        v, b = vector_rate(n, t), numpy_rate(n, t)
+        row(
+            f"DrivelineVectorEnv N={n}, both cores",
+            f"{v / 1e6:.2f} M steps/s",
+            "≥ 10 M",
+            f"NumPy {b / 1e6:.3f} M",
+            v >= 1e7,
+        )
+        row(f"… vs NumPy RK4 baseline, N={n}", f"{v / b:.0f}×", "≥ 100×", "same run", v / b >= 100)
+    noop = vector_rate(4096, t, noop_model=True)
+    row(
+        "framework overhead (noop_model), N=4096",
+        f"{1e9 / noop:.1f} ns/step",
+        "≤ 50 ns",
+        f"{noop / 1e6:.1f} M steps/s",
+        1e9 / noop <= 50,
+    )
+    for n in (16, 64, 1024, 4096):
+        one, two = vector_rate(n, t, threads=1), vector_rate(n, t, threads=2)
+        target = "≥ 1.8×" if n >= 1024 else "no loss (≥ 0.95×)"
+        ok = two / one >= (1.8 if n >= 1024 else 0.95)
+        row(f"thread scaling 1 → 2, N={n}", f"{two / one:.2f}×", target, f"1 thread {one / 1e6:.2f} M/s", ok)
+    single = gym.make("driveline_env/TipIn-v0")
+    single.reset(seed=0)
+    acts = random_actions(1)
+
+    def single_step(k: int) -> None:
+        _, _, term, trunc, _ = single.step(acts[k % 32, 0])
+        if term or trunc:
+            single.reset()
+
+    s = rate(single_step, 1, t)
+    single.close()
+    py = gym.vector.SyncVectorEnv([PyTipInEnv] * 16)
+    py.reset(seed=0)
+    pacts = random_actions(16)
+    p = rate(lambda k: py.step(pacts[k % 32]), 16, t)
+    py.close()
+    row(
+        "single env, gymnasium.make + default wrappers",
+        f"{s / 1e3:.0f} k steps/s",
+        "≥ 100 k",
+        f"Python gym ×16 Sync {p:,.0f}/s",
+        s >= 1e5,
+    )
+    vec = vector_rate(1024, t)
+    row("DrivelineVectorEnv N=1024 vs Python gym env ×16 in SyncVectorEnv", f"{vec / p:,.0f}×", "—", "same run", None)
+    comp = vector_rate(1024, t, compensator=True)
+    row(
+        "compensator on vs off, N=1024",
+        f"{comp / vec:.0%}",
+        "≥ 30 %",
+        f"on {comp / 1e6:.2f} M/s, off {vec / 1e6:.2f} M/s",
+        comp / vec >= 0.3,
+    )
+    g = grpc_figures(t)
+    ratio = g["stream_1024"] / g["inproc_1024"]
+    row(
+        "gRPC StepStream N=1024 vs in-process",
+        f"{ratio:.0%}",
+        "≥ 50 %",
+        f"in-process {g['inproc_1024'] / 1e6:.2f} M/s",
+        ratio >= 0.5,
+    )
+    row(
+        "gRPC N=1 median round trip (Python grpcio client)",
+        f"{g['rtt_1_us']:.0f} µs",
+        "≤ 100 µs",
+        "loopback",
+        g["rtt_1_us"] <= 100,
+    )
+    n_mem = 100_000 if a.quick else 1_000_000
+    per = memory_per_instance(n_mem)
+    row(
+        f"memory per instance (RSS growth, N={n_mem:,}, incl. step outputs)",
+        f"{per:.0f} B",
+        "1 M in ≤ 1 GiB",
+        f"1 M → {per * 1e6 / 2**30:.2f} GiB",
+        per * 1e6 <= 2**30,
+    )
+    frac, wall = ppo_env_fraction(20_000 if a.quick else 200_000)
+    row(
+        f"PPO {'20' if a.quick else '200'} k steps, 64 envs: time inside the env",
+        f"{frac:.1%}",
+        "≤ 5 %",
+        f"PPO wall {wall:.0f} s",
+        frac <= 0.05,
+    )
+
+    machine = (
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+    lines = [
+        "# Performance",
+        "",
+        f"`make bench-perf` ({'--quick, ' if a.quick else ''}{machine}; {time.strftime('%Y-%m-%d')}).",
+        "",
+        "| figure | value | target | baseline / context (same run) | met |",
+        "|---|---|---|---|---|",
+    ]
+    for fig, val, tgt, base, met in rows:
+        lines.append(f"| {fig} | {val} | {tgt} | {base} | {'—' if met is None else ('yes' if met else 'no')} |")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text("\n".join(lines) + "\n")
+    (a.out.with_suffix(".json")).write_text(
+        json.dumps(
+            [dict(zip(("figure", "value", "target", "baseline", "met"), r, strict=False)) for r in rows], indent=1
+        )
+        + "\n"
+    )
+    print(f"\nwrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
