@@ -258,3 +258,29 @@ def test_default_wrappers_raise_no_warnings(env_id: str) -> None:
         for _ in range(3):
             env.step(env.action_space.sample())
         env.close()
+
+
+def test_single_step_path_validates_like_the_batch() -> None:
+    from driveline_env import _core
+
+    batch = _core.BatchEnv("TipIn-v0", 2, 0, "{}", 1)
+    batch.reset(None, None)
+    with pytest.raises(ValueError, match="batch of one"):
+        batch.step1(0.0)
+    env = gym.make("driveline_env/TipIn-v0")
+    env.reset(seed=0)
+    for bad in (np.array([np.inf], np.float32), float("nan")):
+        with pytest.raises(ValueError, match="finite"):
+            env.step(bad)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(2, np.float32))
+    # The fast path (float32 array) and the general one (a Python float) agree.
+    a = gym.make("driveline_env/TipIn-v0")
+    b = gym.make("driveline_env/TipIn-v0")
+    a.reset(seed=4)
+    b.reset(seed=4)
+    for k in range(50):
+        u = 0.3 * np.sin(0.2 * k)
+        ra, rb = a.step(np.array([u], np.float32)), b.step(float(np.float32(u)))
+        np.testing.assert_array_equal(ra[0], rb[0])
+        assert ra[1:] == rb[1:]

@@ -15,7 +15,7 @@ use driveline::params::DrivelineParams;
 use driveline::sim::{COLUMNS, SimConfig};
 use driveline::tasks::{INFO_FIELDS, TASK_NAMES, TaskConfig, spec_json};
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, ToPyArray};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -31,7 +31,11 @@ fn parse_json(what: &str, text: &str) -> PyResult<Value> {
 #[pyclass(name = "BatchEnv", module = "driveline_env._core")]
 struct PyBatchEnv {
     inner: BatchEnv,
+    /// Reused output buffers of `step1`.
+    single: StepBuffers,
 }
+
+type Step1Result<'py> = (Bound<'py, PyArray1<f32>>, f64, bool, bool, Vec<f64>);
 
 type StepResult<'py> = (
     Bound<'py, PyArray2<f32>>,
@@ -49,7 +53,7 @@ impl PyBatchEnv {
     fn new(task: &str, num_envs: usize, seed: Option<u64>, config: &str, threads: Option<usize>) -> PyResult<Self> {
         let options = parse_json("config", config)?;
         let inner = BatchEnv::new(task, num_envs, seed, &options, threads).map_err(env_err)?;
-        Ok(Self { inner })
+        Ok(Self { inner, single: StepBuffers::default() })
     }
 
     /// Resets the masked instances (all if `mask` is None), reseeding them from `seeds` if given;
@@ -90,6 +94,25 @@ impl PyBatchEnv {
             to_2d(py, b.info, n, INFO_LEN)?,
             finals,
         ))
+    }
+
+    /// Steps a batch of one instance with the scalar `action`; returns (obs[obs_dim], reward,
+    /// terminated, truncated, info as a list): the single-environment path, without the
+    /// batch arrays' allocations.
+    fn step1<'py>(&mut self, py: Python<'py>, action: f32) -> PyResult<Step1Result<'py>> {
+        if self.inner.num_envs() != 1 {
+            return Err(PyValueError::new_err(format!(
+                "step1 needs a batch of one instance, this one has {}",
+                self.inner.num_envs()
+            )));
+        }
+        let env = &mut self.inner;
+        let b = &mut self.single;
+        if b.reward.len() != 1 || b.obs.len() != env.obs_dim() {
+            *b = StepBuffers::for_env(env);
+        }
+        env.step(&[action], b.out()).map_err(env_err)?;
+        Ok((b.obs.to_pyarray(py), b.reward[0], b.terminated[0], b.truncated[0], b.info.clone()))
     }
 
     /// True plant state of every instance, shape (num_envs, 7): clutch, backlash, shaft twist

@@ -43,6 +43,12 @@ class BatchEnv:
         :raises ValueError: wrong number of actions, non-finite action.
         :raises RuntimeError: step before reset; an ended instance with autoreset disabled.
         """
+    def step1(self, action: float) -> tuple[npt.NDArray[np.float32], float, bool, bool, list[float]]:
+        """Steps a batch of one instance; returns (obs, reward, terminated, truncated, info list).
+
+        :raises ValueError: not a batch of one, non-finite action.
+        :raises RuntimeError: step before reset; the episode has ended (autoreset disabled).
+        """
     def plant_state(self) -> npt.NDArray[np.float64]:
         """True plant state, shape (num_envs, 7)."""
     @property

@@ -217,6 +217,7 @@ class DrivelineEnv(gym.Env):
         self.info_names: list[str] = self.spec_dict["info_fields"]
         self._history: list[tuple[float, ...]] = []
         self._t = 0.0
+        self._period: float = self.spec_dict["control_period"]
 
     @property
     def config(self) -> dict[str, Any]:
@@ -234,13 +235,18 @@ class DrivelineEnv(gym.Env):
         return obs, {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, float]]:
-        obs, reward, terminated, truncated, info, _ = self._batch.step(as_actions(action, 1))
-        row = info[0]
-        out = {name: float(v) for name, v in zip(self.info_names, row, strict=True)}
-        self._t += self.spec_dict["control_period"]
+        # The common action (a float32 array of one element) skips the general validation; the
+        # engine rejects a non-finite value either way.
+        if type(action) is np.ndarray and action.dtype == np.float32 and action.size == 1 and action.ndim <= 2:
+            a = float(action.flat[0])
+        else:
+            a = float(as_actions(action, 1)[0])
+        obs, reward, terminated, truncated, info = self._batch.step1(a)
+        out = dict(zip(self.info_names, info, strict=True))
+        self._t += self._period
         if self.render_mode is not None:
             self._history.append((self._t, out["accel"], out["reference"], out["engine_torque"], out["vehicle_speed"]))
-        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), out
+        return obs, reward, terminated, truncated, out
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -258,6 +258,11 @@ class RemoteBatch:
             req.reset_mask.extend(bool(m) for m in mask)
         return _array(self._call(self._stub.Reset, req).observations, np.float32)
 
+    def step1(self, action: float) -> tuple:
+        """``step`` for a batch of one, in the in-process ``step1`` form."""
+        obs, reward, terminated, truncated, info, _ = self.step(np.array([action], dtype=np.float32))
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info[0].tolist()
+
     def step(self, actions: np.ndarray) -> tuple:
         req = pb.StepRequest(batch_id=self.batch_id, actions=pb.Tensor(shape=[len(actions), 1], data=actions))
         with self._lock:

@@ -359,3 +359,21 @@ fn a_fixed_scenario_replaces_the_random_one() {
     // At t = 1.5 s the reference 1 s ahead (2.5 s) is 3 m/s.
     assert!((b.obs[k] - 3.0).abs() < 1e-5, "{}", b.obs[k]);
 }
+
+#[test]
+fn noop_model_holds_the_state_and_still_times_out() {
+    let opts = json!({"noop_model": true, "episode_seconds": 0.05});
+    let mut env = BatchEnv::new("TipIn-v0", 20, Some(3), &opts, Some(2)).unwrap();
+    assert!(env.config().noop_model);
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let (x0, obs0) = (env.state_of(7).unwrap(), b.obs.clone());
+    for k in 1..=5 {
+        b.step(&mut env, &[1.0; 20]).unwrap();
+        assert_eq!(env.state_of(7).unwrap(), x0);
+        assert_eq!(b.obs, obs0);
+        assert!(b.reward.iter().all(|&r| r == 0.0));
+        assert!(b.truncated.iter().all(|&t| t == (k == 5)), "step {k}");
+    }
+    assert!(BatchEnv::new("TipIn-v0", 2, None, &json!({"noop_model": 1}), None).is_err());
+}
