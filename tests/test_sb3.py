@@ -54,3 +54,29 @@ def test_short_ppo_run_completes() -> None:
     obs = venv.reset()
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (16, 1) and np.all(np.abs(action) <= 1.0)
+
+
+def test_info_fields_select_the_info_dicts() -> None:
+    full = DrivelineVecEnv("TipIn-v0", n_envs=4, seed=2, episode_seconds=0.03)
+    some = DrivelineVecEnv("TipIn-v0", n_envs=4, seed=2, episode_seconds=0.03, info_fields=("accel", "jerk_peak"))
+    none = DrivelineVecEnv("TipIn-v0", n_envs=4, seed=2, episode_seconds=0.03, info_fields=())
+    try:
+        for v in (full, some, none):
+            v.reset()
+        a = np.zeros((4, 1), np.float32)
+        for k in range(3):
+            (o1, r1, _, i1), (_, r2, _, i2), (o3, _, _, i3) = full.step(a), some.step(a), none.step(a)
+            np.testing.assert_array_equal(o1, o3)
+            np.testing.assert_array_equal(r1, r2)
+            assert set(i1[0]) >= set(full.info_names)
+            for j in range(4):
+                assert i2[j]["accel"] == i1[j]["accel"] and i2[j]["jerk_peak"] == i1[j]["jerk_peak"]
+            extra = {"terminal_observation", "TimeLimit.truncated"} if k == 2 else set()
+            assert all(set(i) == {"accel", "jerk_peak"} | extra for i in i2)
+            assert all(set(i) == extra for i in i3)
+        np.testing.assert_array_equal(i3[0]["terminal_observation"], i1[0]["terminal_observation"])
+    finally:
+        for v in (full, some, none):
+            v.close()
+    with pytest.raises(ValueError, match="unknown info field"):
+        DrivelineVecEnv("TipIn-v0", n_envs=2, info_fields=("nope",))

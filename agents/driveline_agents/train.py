@@ -187,7 +187,7 @@ def train(
     opts = {**(options or {}), "compensator": compensator}
 
     def make_env(n: int, s: int) -> Any:
-        base = DrivelineVecEnv(task, n_envs=n, seed=s, backend=backend, **opts)
+        base = DrivelineVecEnv(task, n_envs=n, seed=s, backend=backend, info_fields=(), **opts)
         return residual_env(base, residual) if residual else base
 
     env = VecNormalize(make_env(n_envs, seed), gamma=0.99)

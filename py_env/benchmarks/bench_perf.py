@@ -113,7 +113,7 @@ def grpc_figures(t: float) -> dict[str, float]:
         server.wait(timeout=10)
 
 
-def ppo_env_fraction(timesteps: int) -> tuple[float, float]:
+def ppo_env_fraction(timesteps: int, info_fields: tuple[str, ...] | None = None) -> tuple[float, float]:
     """(fraction of PPO's wall time spent inside the env, wall seconds) for 64 envs."""
     import torch
     from stable_baselines3 import PPO
@@ -143,7 +143,7 @@ def ppo_env_fraction(timesteps: int) -> tuple[float, float]:
             self.venv.step_async(actions)
             Timed.spent += time.perf_counter() - t0
 
-    env = Timed(DrivelineVecEnv("TipIn-v0", n_envs=64, seed=0))
+    env = Timed(DrivelineVecEnv("TipIn-v0", n_envs=64, seed=0, info_fields=info_fields))
     model = PPO("MlpPolicy", env, n_steps=256, batch_size=1024, n_epochs=10, seed=0, device="cpu", verbose=0)
     start = time.perf_counter()
     model.learn(timesteps)
@@ -245,14 +245,16 @@ def main() -> int:
         f"1 M → {per * 1e6 / 2**30:.2f} GiB",
         per * 1e6 <= 2**30,
     )
-    frac, wall = ppo_env_fraction(20_000 if a.quick else 200_000)
-    row(
-        f"PPO {'20' if a.quick else '200'} k steps, 64 envs: time inside the env",
-        f"{frac:.1%}",
-        "≤ 5 %",
-        f"PPO wall {wall:.0f} s",
-        frac <= 0.05,
-    )
+    steps = 20_000 if a.quick else 200_000
+    for fields, label in ((None, "all info fields"), ((), "info_fields=()")):
+        frac, wall = ppo_env_fraction(steps, fields)
+        row(
+            f"PPO {steps // 1000} k steps, 64 envs ({label}): time inside the env",
+            f"{frac:.1%}",
+            "≤ 5 %",
+            f"PPO wall {wall:.1f} s",
+            frac <= 0.05,
+        )
 
     machine = (
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"

@@ -493,12 +493,38 @@ fn linear_model<'py>(py: Python<'py>, params: &str) -> PyResult<Bound<'py, PyDic
     Ok(d)
 }
 
+/// One dict per row of `info` (N × len(names)) keyed by `names`: the per-instance info dicts of
+/// the stable-baselines3 `VecEnv`, built here because in Python they cost ~2 µs per instance.
+#[pyfunction]
+fn info_dicts<'py>(
+    py: Python<'py>,
+    info: numpy::PyReadonlyArray2<'py, f64>,
+    names: Vec<String>,
+) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let view = info.as_array();
+    if view.ncols() != names.len() {
+        return Err(PyValueError::new_err(format!("info has {} columns for {} names", view.ncols(), names.len())));
+    }
+    let keys: Vec<_> = names.iter().map(|n| pyo3::types::PyString::intern(py, n)).collect();
+    view.rows()
+        .into_iter()
+        .map(|row| {
+            let d = PyDict::new(py);
+            for (k, v) in keys.iter().zip(row.iter()) {
+                d.set_item(k, *v)?;
+            }
+            Ok(d)
+        })
+        .collect()
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBatchEnv>()?;
     m.add_function(wrap_pyfunction!(tasks, m)?)?;
     m.add_function(wrap_pyfunction!(task_spec, m)?)?;
     m.add_function(wrap_pyfunction!(info_names, m)?)?;
+    m.add_function(wrap_pyfunction!(info_dicts, m)?)?;
     m.add_function(wrap_pyfunction!(params, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(frf, m)?)?;

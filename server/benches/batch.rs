@@ -26,6 +26,17 @@ fn bench(c: &mut Criterion) {
                     env.step(&actions, buf.out()).unwrap();
                 })
             });
+            // Random actions in [-1, 1] every step (exploration): the lash is crossed often.
+            let mut rng = driveline::rng::Rng::new(1);
+            let random: Vec<f32> = (0..32 * n).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+            let mut step = 0;
+            group.bench_function(BenchmarkId::new(format!("{task} random threads={threads}"), n), |b| {
+                b.iter(|| {
+                    let j = step % 32;
+                    step += 1;
+                    env.step(&random[j * n..(j + 1) * n], buf.out()).unwrap();
+                })
+            });
         }
     }
     group.finish();

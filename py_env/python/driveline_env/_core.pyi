@@ -143,3 +143,6 @@ TORQUE_LIMITS: tuple[float, float]
 def linear_model(params: str = "{}") -> dict[str, Any]:
     """The linearised twin at rest: ``A`` (7×7), ``b`` (7), ``c_accel`` (7), ``rigid``
     (inertia, damping, drag), ``tr``, ``rw``, ``state_names``."""
+
+def info_dicts(info: npt.NDArray[np.float64], names: list[str]) -> list[dict[str, float]]:
+    """One dict per row of ``info`` keyed by ``names`` (the SB3 ``VecEnv``'s infos)."""

@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
+from driveline_env import _core
 from driveline_env.envs import _seeds, as_actions, spaces_from_spec
 from driveline_env.options import close_batch, open_batch, task_name
 
@@ -29,6 +30,9 @@ class DrivelineVecEnv(VecEnv):
     :param n_envs: number of instances.
     :param seed: base seed (instance *i* gets ``seed + i``); ``None`` draws one.
     :param threads: engine worker threads (default: all cores).
+    :param info_fields: which per-step info fields go into each instance's info dict (default:
+        all of ``info_names``). SB3's learners read none of them; ``info_fields=()`` saves the
+        dicts' cost (about 1 µs per instance and step, the largest part of the wrapper's).
     :param options: the task's options (see ``driveline_env.envs``); ``autoreset_mode`` is fixed
         to same-step, as SB3 expects.
     """
@@ -41,6 +45,7 @@ class DrivelineVecEnv(VecEnv):
         seed: int | None = None,
         threads: int | None = None,
         backend: str | None = None,
+        info_fields: Sequence[str] | None = None,
         **options: Any,
     ) -> None:
         if "autoreset_mode" in options:
@@ -54,6 +59,13 @@ class DrivelineVecEnv(VecEnv):
         self._attrs: dict[str, Any] = {"render_mode": None, "task": self.task, "spec": None}
         super().__init__(self._batch.num_envs, observation_space, action_space)
         self.info_names: list[str] = self.spec_dict["info_fields"]
+        fields = self.info_names if info_fields is None else list(info_fields)
+        unknown = sorted(set(fields) - set(self.info_names))
+        if unknown:
+            close_batch(self._batch)
+            raise ValueError(f"unknown info field(s) {unknown}; known: {', '.join(self.info_names)}")
+        self._info_cols = [self.info_names.index(f) for f in fields]
+        self._info_fields = fields
         self._actions: np.ndarray | None = None
 
     def reset(self) -> VecEnvObs:
@@ -80,8 +92,11 @@ class DrivelineVecEnv(VecEnv):
         obs, reward, terminated, truncated, info, finals = self._batch.step(self._actions)
         self._actions = None
         dones = terminated | truncated
-        names = self.info_names
-        infos: list[dict[str, Any]] = [dict(zip(names, row, strict=True)) for row in info.tolist()]
+        if self._info_fields:
+            cols = info if len(self._info_fields) == len(self.info_names) else info[:, self._info_cols]
+            infos: list[dict[str, Any]] = _core.info_dicts(np.ascontiguousarray(cols), self._info_fields)
+        else:
+            infos = [{} for _ in range(self.num_envs)]
         if finals is not None and dones.any():
             final_obs, _ = finals
             for i in np.flatnonzero(dones):

@@ -37,7 +37,7 @@ pub const INFO_LEN: usize = INFO_FIELDS.len();
 /// Largest batch accepted.
 pub const MAX_ENVS: usize = 1 << 24;
 /// Batches smaller than this run on the calling thread (no thread wake-ups for tiny batches).
-const MIN_PARALLEL: usize = 256;
+const MIN_PARALLEL: usize = 64;
 
 /// A batch request that cannot be served; the batch is unchanged.
 #[derive(Debug, Error, Clone, PartialEq)]
