@@ -33,18 +33,27 @@ impl ModePropagator {
     /// the system augmented with its three constant inputs).
     pub fn new(model: &Driveline, mode: Mode, dt: f64) -> Self {
         let (a, c) = model.affine(mode);
+        // Balance first: in rad and rad/s the spring terms (K/J ~ 1e6) dwarf the kinematic ones
+        // (1), which costs the scaling-and-squaring exponential many squarings. Twists are scaled
+        // by d = sqrt(max |A_twist,speed| / max |A_speed,twist|) (e^{A} = D e^{D⁻¹AD} D⁻¹).
+        let d = balance(&a);
+        // Scale factor of variable i (twists d, speeds and the augmented inputs 1).
+        let sc = |i: usize| if i < 3 { d } else { 1.0 };
         let mut m = SMatrix::<f64, 10, 10>::zeros();
-        m.fixed_view_mut::<7, 7>(0, 0).copy_from(&(a * dt));
-        m.fixed_view_mut::<7, 1>(0, 7).copy_from(&(c * dt));
-        m.fixed_view_mut::<7, 1>(0, 8).copy_from(&(model.torque_input() * dt));
-        m.fixed_view_mut::<7, 1>(0, 9).copy_from(&(model.drag_input() * dt));
-        let e = m.exp();
-        Self {
-            phi: e.fixed_view::<7, 7>(0, 0).into_owned(),
-            gc: e.fixed_view::<7, 1>(0, 7).into_owned(),
-            gb: e.fixed_view::<7, 1>(0, 8).into_owned(),
-            gd: e.fixed_view::<7, 1>(0, 9).into_owned(),
+        let b = model.torque_input();
+        let dr = model.drag_input();
+        for i in 0..7 {
+            for j in 0..7 {
+                m[(i, j)] = a[(i, j)] * dt * sc(j) / sc(i);
+            }
+            m[(i, 7)] = c[i] * dt / sc(i);
+            m[(i, 8)] = b[i] * dt / sc(i);
+            m[(i, 9)] = dr[i] * dt / sc(i);
         }
+        let e = m.exp();
+        let phi = Matrix::from_fn(|i, j| e[(i, j)] * sc(i) / sc(j));
+        let col = |k: usize| State::from_fn(|i, _| e[(i, k)] * sc(i));
+        Self { phi, gc: col(7), gb: col(8), gd: col(9) }
     }
 
     /// The state after the interval, starting from `x` under held `te`; `drag` is the drag factor
@@ -252,7 +261,8 @@ impl PiecewiseExact {
         let tol = 1e-13 + 1e-10 * exit.boundary.abs();
         let mut tau = exit.s * rem;
         let mut xe = ModePropagator::new(&self.model, mode, tau).apply(drag, x, te);
-        for _ in 0..4 {
+        let mut shift: Option<TaylorShift> = None;
+        for _ in 0..6 {
             let err = xe[i] - exit.boundary;
             if err.abs() <= tol {
                 break;
@@ -262,8 +272,14 @@ impl PiecewiseExact {
             if !next.is_finite() || next == tau {
                 break;
             }
+            // Small corrections (the usual case after the cubic estimate) move the exact state
+            // by its Taylor series instead of a new matrix exponential.
+            let t = shift.get_or_insert_with(|| TaylorShift::new(&self.model, mode));
+            xe = match t.shift(&self.model, &xe, te, next - tau) {
+                Some(moved) => moved,
+                None => ModePropagator::new(&self.model, mode, next).apply(drag, x, te),
+            };
             tau = next;
-            xe = ModePropagator::new(&self.model, mode, tau).apply(drag, x, te);
         }
         // Place the twist on the boundary; the residual is at rounding level after convergence
         // and bounded by the cubic estimate's error otherwise.
@@ -272,6 +288,55 @@ impl PiecewiseExact {
         }
         (tau, xe)
     }
+}
+
+/// Short moves of the state inside one mode by the Taylor series of the affine flow:
+/// `x(ε) = x + Σₖ εᵏ/k! Aᵏ⁻¹ f(x)`, `f` the exact derivative (drag included; its Jacobian, ~1e-4
+/// of the terms kept, is dropped). Valid while `‖Ã‖ |ε| ≤ 0.05` in the balanced coordinates of
+/// [`ModePropagator::new`], where eight terms leave a relative error below 1e-17.
+struct TaylorShift {
+    a: Matrix,
+    /// `‖D⁻¹AD‖∞`.
+    norm: f64,
+}
+
+impl TaylorShift {
+    const TERMS: usize = 8;
+    const MAX_STEP: f64 = 0.05;
+
+    fn new(model: &Driveline, mode: Mode) -> Self {
+        let (a, _) = model.affine(mode);
+        let d = balance(&a);
+        let sc = |i: usize| if i < 3 { d } else { 1.0 };
+        let norm = (0..7).map(|i| (0..7).map(|j| (a[(i, j)] * sc(j) / sc(i)).abs()).sum::<f64>()).fold(0.0, f64::max);
+        Self { a, norm }
+    }
+
+    fn shift(&self, model: &Driveline, x: &State, te: f64, eps: f64) -> Option<State> {
+        if !(self.norm * eps.abs() <= Self::MAX_STEP) {
+            return None;
+        }
+        let mut term = model.derivative(x, te) * eps;
+        let mut out = x + term;
+        for k in 2..=Self::TERMS {
+            term = self.a * term * (eps / k as f64);
+            out += term;
+        }
+        Some(out)
+    }
+}
+
+/// The twist scaling that balances the kinematic and spring entries of `a` (see
+/// [`ModePropagator::new`]).
+fn balance(a: &Matrix) -> f64 {
+    let (mut ts, mut st) = (0.0f64, 0.0f64);
+    for i in 0..3 {
+        for j in 3..7 {
+            ts = ts.max(a[(i, j)].abs());
+            st = st.max(a[(j, i)].abs());
+        }
+    }
+    if ts > 0.0 && st > 0.0 { (ts / st).sqrt() } else { 1.0 }
 }
 
 /// Cubic Hermite interpolant on s ∈ [0, 1] with values `g0, g1` and slopes `d0, d1` (per unit s).
