@@ -313,7 +313,8 @@ impl TaylorShift {
     }
 
     fn shift(&self, model: &Driveline, x: &State, te: f64, eps: f64) -> Option<State> {
-        if !(self.norm * eps.abs() <= Self::MAX_STEP) {
+        let reach = self.norm * eps.abs();
+        if reach.is_nan() || reach > Self::MAX_STEP {
             return None;
         }
         let mut term = model.derivative(x, te) * eps;
@@ -347,7 +348,8 @@ fn hermite(g0: f64, d0: f64, g1: f64, d1: f64, s: f64) -> f64 {
     (2.0 * s3 - 3.0 * s2 + 1.0) * g0 + (s3 - 2.0 * s2 + s) * d0 + (-2.0 * s3 + 3.0 * s2) * g1 + (s3 - s2) * d1
 }
 
-/// The first s in (0, 1] where `q(s) > 0`, taking s = 0 as inside; found by sampling then bisection.
+/// The first s in (0, 1] where `q(s) > 0`, taking s = 0 as inside; found by sampling then bisection
+/// to 1e-9 (Newton on the exact flow refines it).
 fn first_positive(q: impl Fn(f64) -> f64) -> Option<f64> {
     let mut lo = 0.0;
     for k in 1..=SCAN_POINTS {
@@ -361,7 +363,7 @@ fn first_positive(q: impl Fn(f64) -> f64) -> Option<f64> {
                 } else {
                     lo = mid;
                 }
-                if hi - lo < 1e-15 {
+                if hi - lo < 1e-9 {
                     break;
                 }
             }
