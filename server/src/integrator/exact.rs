@@ -50,7 +50,7 @@ impl ModePropagator {
             m[(i, 8)] = b[i] * dt / sc(i);
             m[(i, 9)] = dr[i] * dt / sc(i);
         }
-        let e = m.exp();
+        let e = expm(&m);
         let phi = Matrix::from_fn(|i, j| e[(i, j)] * sc(i) / sc(j));
         let col = |k: usize| State::from_fn(|i, _| e[(i, k)] * sc(i));
         Self { phi, gc: col(7), gb: col(8), gd: col(9) }
@@ -290,6 +290,37 @@ impl PiecewiseExact {
     }
 }
 
+type Aug = SMatrix<f64, 10, 10>;
+
+/// `e^m` by scaling and squaring with the [7/7] Padé approximant (Higham 2005: for
+/// `‖m/2ˢ‖₁ ≤ 0.95` its backward error is below the unit roundoff). Cheaper than the generic
+/// `exp` (no norm estimation of matrix powers, a lower degree) for these small balanced matrices;
+/// a test holds it to the generic one.
+fn expm(m: &Aug) -> Aug {
+    const THETA: f64 = 0.95;
+    const B: [f64; 8] = [17_297_280.0, 8_648_640.0, 1_995_840.0, 277_200.0, 25_200.0, 1_512.0, 56.0, 1.0];
+    let norm = (0..10).map(|j| m.column(j).abs().sum()).fold(0.0, f64::max);
+    if !norm.is_finite() {
+        return Aug::from_element(f64::NAN);
+    }
+    let s = if norm > THETA { (norm / THETA).log2().ceil() as i32 } else { 0 };
+    let a = m * 2f64.powi(-s);
+    let a2 = a * a;
+    let a4 = a2 * a2;
+    let a6 = a4 * a2;
+    let id = Aug::identity();
+    let u = a * (a6 * B[7] + a4 * B[5] + a2 * B[3] + id * B[1]);
+    let v = a6 * B[6] + a4 * B[4] + a2 * B[2] + id * B[0];
+    let mut r = match (v - u).lu().solve(&(v + u)) {
+        Some(r) => r,
+        None => return m.exp(),
+    };
+    for _ in 0..s {
+        r = r * r;
+    }
+    r
+}
+
 /// Short moves of the state inside one mode by the Taylor series of the affine flow:
 /// `x(ε) = x + Σₖ εᵏ/k! Aᵏ⁻¹ f(x)`, `f` the exact derivative (drag included; its Jacobian, ~1e-4
 /// of the terms kept, is dropped). Valid while `‖Ã‖ |ε| ≤ 0.05` in the balanced coordinates of
@@ -444,6 +475,42 @@ mod tests {
     use crate::integrator::Rk4;
     use crate::model::ModelKind;
     use crate::params::DrivelineParams;
+
+    #[test]
+    fn pade_exponential_matches_the_generic_one() {
+        for kind in [ModelKind::Nonlinear, ModelKind::Linear] {
+            let m = Driveline::new(DrivelineParams::default(), kind).unwrap();
+            for mode in m.modes() {
+                for dt in [1e-7, 3.3e-5, 4e-4, 1e-3, 1e-2] {
+                    let p = ModePropagator::new(&m, mode, dt);
+                    // The generic exponential of the unbalanced augmented matrix.
+                    let (a, c) = m.affine(mode);
+                    let mut big = SMatrix::<f64, 10, 10>::zeros();
+                    big.fixed_view_mut::<7, 7>(0, 0).copy_from(&(a * dt));
+                    big.fixed_view_mut::<7, 1>(0, 7).copy_from(&(c * dt));
+                    big.fixed_view_mut::<7, 1>(0, 8).copy_from(&(m.torque_input() * dt));
+                    big.fixed_view_mut::<7, 1>(0, 9).copy_from(&(m.drag_input() * dt));
+                    let e = big.exp();
+                    let rel = |x: f64, y: f64, scale: f64| (x - y).abs() / scale.max(1e-300);
+                    let phi_scale = e.fixed_view::<7, 7>(0, 0).abs().max();
+                    for i in 0..7 {
+                        for j in 0..7 {
+                            assert!(
+                                rel(p.phi[(i, j)], e[(i, j)], phi_scale) < 1e-10,
+                                "{mode:?} {dt} phi {i},{j}: {} vs {} (scale {phi_scale})",
+                                p.phi[(i, j)],
+                                e[(i, j)]
+                            );
+                        }
+                        for (k, g) in [(7, &p.gc), (8, &p.gb), (9, &p.gd)] {
+                            let scale = e.fixed_view::<7, 1>(0, k).abs().max();
+                            assert!(rel(g[i], e[(i, k)], scale) < 1e-10, "{mode:?} {dt} col {k} row {i}");
+                        }
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn hermite_interpolates() {
