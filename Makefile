@@ -65,6 +65,7 @@ bench-grpc: build $(STAMPS)/py_env
 # Every performance figure with its baselines from the same run -> results/performance.md
 # (about 3 min; --quick for a short run).
 bench-perf: build $(STAMPS)/py_env
+	cargo build --release -p driveline --example client
 	$(PY) py_env/benchmarks/bench_perf.py --out $(RESULTS)/performance.md
 
 # Python-path throughput: vector env, gymnasium.make, NumPy baseline (README table).

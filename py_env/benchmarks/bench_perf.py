@@ -107,6 +107,13 @@ def grpc_figures(t: float) -> dict[str, float]:
             lat.append(time.perf_counter() - t0)
         remote.close()
         out["rtt_1_us"] = float(np.median(lat) * 1e6)
+        # The same round trip from a Rust (tonic) client: the examples/client.rs binary.
+        client = ROOT / "target" / "release" / "examples" / "client"
+        if client.exists():
+            text = subprocess.run(
+                [str(client), f"http://{address}", "TipIn-v0", "1"], capture_output=True, text=True, check=True
+            ).stdout
+            out["rtt_1_us_rust"] = float(text.split("median step round trip ")[1].split()[0])
         return out
     finally:
         server.terminate()
@@ -183,7 +190,9 @@ def main() -> int:
         1e9 / noop <= 50,
     )
     for n in (16, 64, 1024, 4096):
-        one, two = vector_rate(n, t, threads=1), vector_rate(n, t, threads=2)
+        # Best of three interleaved runs each: the ratio of two noisy rates is noisier still.
+        runs = [(vector_rate(n, t / 2, threads=1), vector_rate(n, t / 2, threads=2)) for _ in range(3)]
+        one, two = max(r[0] for r in runs), max(r[1] for r in runs)
         target = "≥ 1.8×" if n >= 1024 else "no loss (≥ 0.95×)"
         ok = two / one >= (1.8 if n >= 1024 else 0.95)
         row(f"thread scaling 1 → 2, N={n}", f"{two / one:.2f}×", target, f"1 thread {one / 1e6:.2f} M/s", ok)
@@ -229,6 +238,14 @@ def main() -> int:
         f"in-process {g['inproc_1024'] / 1e6:.2f} M/s",
         ratio >= 0.5,
     )
+    if "rtt_1_us_rust" in g:
+        row(
+            "gRPC N=1 median round trip (Rust tonic client, examples/client.rs)",
+            f"{g['rtt_1_us_rust']:.0f} µs",
+            "≤ 100 µs",
+            "loopback, 500 steps",
+            g["rtt_1_us_rust"] <= 100,
+        )
     row(
         "gRPC N=1 median round trip (Python grpcio client)",
         f"{g['rtt_1_us']:.0f} µs",

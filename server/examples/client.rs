@@ -1,6 +1,7 @@
 //! A gRPC client in Rust: creates a batch on a running `driveline serve`, steps it with the
 //! pass-through controller (engine torque = driver demand) for one episode and prints the mean
-//! episode reward.
+//! episode reward and the median round trip of one `Step` call (the latency figure of
+//! `make bench-perf`).
 //!
 //! ```sh
 //! driveline serve &                     # listens on 127.0.0.1:50051
@@ -37,6 +38,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         .ok_or("no observations")?
         .data;
     let mut total = 0.0;
+    let mut rtt = Vec::with_capacity(spec.episode_steps as usize);
     for _ in 0..spec.episode_steps {
         // Pass-through: command the driver's demand, as an action in [-1, 1].
         let actions: Vec<f32> = obs
@@ -46,6 +48,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
                 (2.0 * (te - map.torque_min) / (map.torque_max - map.torque_min) - 1.0) as f32
             })
             .collect();
+        let start = std::time::Instant::now();
         let step = client
             .step(pb::StepRequest {
                 batch_id: created.batch_id.clone(),
@@ -53,12 +56,15 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
             })
             .await?
             .into_inner();
+        rtt.push(start.elapsed().as_secs_f64());
         total += step.rewards.iter().sum::<f64>();
         obs = step.observations.ok_or("no observations")?.data;
     }
     client.close_batch(pb::CloseBatchRequest { batch_id: created.batch_id }).await?;
+    rtt.sort_by(f64::total_cmp);
+    let median_us = rtt.get(rtt.len() / 2).map_or(f64::NAN, |t| t * 1e6);
     println!(
-        "{task}: {n} envs, {} steps, pass-through mean episode reward {:.3} (server {addr})",
+        "{task}: {n} envs, {} steps, pass-through mean episode reward {:.3}; median step round trip {median_us:.1} us (server {addr})",
         spec.episode_steps,
         total / f64::from(n)
     );
