@@ -178,3 +178,42 @@ def test_simulate_over_grpc_matches(server: str) -> None:
 def test_committed_stubs_are_fresh() -> None:
     done = subprocess.run([sys.executable, str(ROOT / "py_env" / "tools" / "gen_proto.py"), "--check"])
     assert done.returncode == 0, "regenerate with: .venv/bin/python py_env/tools/gen_proto.py"
+
+
+def test_bearer_token_authentication(driveline_bin, tmp_path, monkeypatch) -> None:
+    token_file = tmp_path / "token"
+    token_file.write_text("  tok-12345\n")
+    proc = subprocess.Popen(
+        [str(driveline_bin), "serve", "--listen", "127.0.0.1:0", "--auth-token-file", str(token_file)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        address = proc.stdout.readline().strip().rsplit(" ", 1)[-1]
+        backend = f"grpc://{address}"
+        monkeypatch.delenv("DRIVELINE_AUTH_TOKEN", raising=False)
+        with pytest.raises(PermissionError, match="Bearer"):
+            DrivelineVectorEnv("TipIn-v0", 2, backend=backend)
+        monkeypatch.setenv("DRIVELINE_AUTH_TOKEN", "tok-1234")
+        with pytest.raises(PermissionError, match="wrong bearer token"):
+            DrivelineVectorEnv("TipIn-v0", 2, backend=backend)
+        monkeypatch.setenv("DRIVELINE_AUTH_TOKEN", "tok-12345")
+        remote = DrivelineVectorEnv("TipIn-v0", 2, backend=backend)
+        local = DrivelineVectorEnv("TipIn-v0", 2)
+        try:
+            a, b = remote.reset(seed=3)[0], local.reset(seed=3)[0]
+            np.testing.assert_array_equal(a, b)
+            act = np.full((2, 1), 0.2, np.float32)
+            np.testing.assert_array_equal(remote.step(act)[0], local.step(act)[0])
+        finally:
+            remote.close()
+            local.close()
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=10) == 0
+    # A token file that is empty is refused at start.
+    token_file.write_text("\n")
+    bad = subprocess.run(
+        [str(driveline_bin), "serve", "--auth-token-file", str(token_file)], capture_output=True, text=True
+    )
+    assert bad.returncode != 0 and "printable ASCII" in bad.stderr

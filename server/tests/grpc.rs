@@ -350,3 +350,35 @@ async fn spec_simulate_health_and_reflection_answer() {
     let msg = resp.next().await.unwrap().unwrap().message_response.unwrap();
     assert!(matches!(msg, v1alpha::server_reflection_response::MessageResponse::FileDescriptorResponse(_)));
 }
+
+#[tokio::test]
+async fn bearer_token_is_required_when_configured() {
+    let addr = start(ServeOptions { auth_token: Some("s3cret-token".into()), ..Default::default() }).await;
+    let mut c = client(&addr).await;
+    let create = || pb::CreateBatchRequest { task: "TipIn-v0".into(), num_envs: 2, seed: Some(0), config: None };
+    // No token, a wrong one, a right one.
+    let err = c.create_batch(create()).await.unwrap_err();
+    assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
+    assert!(err.message().contains("Bearer"), "{}", err.message());
+    let mut wrong = tonic::Request::new(create());
+    wrong.metadata_mut().insert("authorization", "Bearer s3cret-tokem".parse().unwrap());
+    assert_eq!(c.create_batch(wrong).await.unwrap_err().code(), Code::Unauthenticated);
+    let mut right = tonic::Request::new(create());
+    right.metadata_mut().insert("authorization", "Bearer s3cret-token".parse().unwrap());
+    let created = c.create_batch(right).await.unwrap().into_inner();
+    assert!(!created.batch_id.is_empty());
+    // Streams are checked too.
+    let req = pb::StepStreamRequest { step: Some(pb::StepRequest { batch_id: created.batch_id, actions: None }) };
+    let err = c.step_stream(tokio_stream::iter(vec![req])).await.unwrap_err();
+    assert_eq!(err.code(), Code::Unauthenticated);
+    // Health checking stays open (load balancers probe without credentials).
+    let channel = Channel::from_shared(addr.clone()).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    let status = health
+        .check(tonic_health::pb::HealthCheckRequest { service: "driveline.v1.DrivelineEnv".into() })
+        .await
+        .unwrap()
+        .into_inner()
+        .status;
+    assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+}

@@ -11,7 +11,9 @@ RESOURCE_EXHAUSTED → ``ResourceExhaustedError``, UNAVAILABLE / DEADLINE_EXCEED
 
 from __future__ import annotations
 
+import collections
 import json
+import os
 import queue
 import threading
 from collections.abc import Iterator, Mapping
@@ -54,6 +56,8 @@ def _error(e: grpc.RpcError) -> Exception:
         return LookupError(details)
     if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
         return ResourceExhaustedError(details)
+    if code == grpc.StatusCode.UNAUTHENTICATED:
+        return PermissionError(f"driveline server: {details} (set DRIVELINE_AUTH_TOKEN)")
     if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED, grpc.StatusCode.CANCELLED):
         return ConnectionError(f"driveline server: {code.name}: {details}")
     return RuntimeError(f"driveline server: {code.name}: {details}")
@@ -206,6 +210,38 @@ def parse_backend(backend: str) -> tuple[str, bool]:
     return url.netloc, stream == "1"
 
 
+class _CallDetails(
+    collections.namedtuple("_CallDetails", "method timeout metadata credentials wait_for_ready compression"),
+    grpc.ClientCallDetails,
+):
+    pass
+
+
+class _BearerToken(grpc.UnaryUnaryClientInterceptor, grpc.StreamStreamClientInterceptor):
+    """Adds ``authorization: Bearer TOKEN`` to every call (servers started with
+    ``--auth-token-file``)."""
+
+    def __init__(self, token: str) -> None:
+        self._header = ("authorization", f"Bearer {token}")
+
+    def _details(self, d: Any) -> Any:
+        metadata = [*(d.metadata or ()), self._header]
+        return _CallDetails(
+            d.method,
+            d.timeout,
+            metadata,
+            d.credentials,
+            getattr(d, "wait_for_ready", None),
+            getattr(d, "compression", None),
+        )
+
+    def intercept_unary_unary(self, continuation: Any, details: Any, request: Any) -> Any:
+        return continuation(self._details(details), request)
+
+    def intercept_stream_stream(self, continuation: Any, details: Any, request_iterator: Any) -> Any:
+        return continuation(self._details(details), request_iterator)
+
+
 class RemoteBatch:
     """A batch on a ``driveline serve`` server, with the ``_core.BatchEnv`` interface."""
 
@@ -226,6 +262,9 @@ class RemoteBatch:
             address,
             options=[("grpc.max_receive_message_length", 64 << 20), ("grpc.max_send_message_length", 64 << 20)],
         )
+        token = os.environ.get("DRIVELINE_AUTH_TOKEN", "").strip()
+        if token:
+            self._channel = grpc.intercept_channel(self._channel, _BearerToken(token))
         self._stub = pb_grpc.DrivelineEnvStub(self._channel)
         request = pb.CreateBatchRequest(task=task, num_envs=int(num_envs), config=config_proto(options))
         if seed is not None:

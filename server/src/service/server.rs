@@ -24,6 +24,9 @@ pub struct ServeOptions {
     pub threads: usize,
     /// Largest request or response message [bytes].
     pub max_message_bytes: usize,
+    /// With a token, every `DrivelineEnv` call must carry `authorization: Bearer TOKEN`
+    /// (`UNAUTHENTICATED` otherwise); health checking and reflection stay open.
+    pub auth_token: Option<String>,
 }
 
 impl Default for ServeOptions {
@@ -34,6 +37,7 @@ impl Default for ServeOptions {
             idle_timeout: Duration::from_secs(600),
             threads: std::thread::available_parallelism().map_or(1, |p| p.get()),
             max_message_bytes: 64 << 20,
+            auth_token: None,
         }
     }
 }
@@ -85,6 +89,7 @@ pub async fn serve_on(
     let svc = DrivelineEnvServer::new(service)
         .max_decoding_message_size(opts.max_message_bytes)
         .max_encoding_message_size(opts.max_message_bytes);
+    let svc = tonic::service::interceptor::InterceptedService::new(svc, BearerAuth::new(opts.auth_token.clone()));
     println!("driveline serve: listening on {local}");
     use std::io::Write;
     let _ = std::io::stdout().flush();
@@ -106,6 +111,37 @@ pub async fn serve_on(
     reaper.abort();
     result?;
     Ok(())
+}
+
+/// The bearer-token check of `--auth-token-file` (a pass-through without a token).
+#[derive(Clone)]
+struct BearerAuth {
+    expected: Option<Arc<[u8]>>,
+}
+
+impl BearerAuth {
+    fn new(token: Option<String>) -> Self {
+        Self { expected: token.map(|t| format!("Bearer {t}").into_bytes().into()) }
+    }
+}
+
+impl tonic::service::Interceptor for BearerAuth {
+    fn call(&mut self, req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        let Some(expected) = &self.expected else { return Ok(req) };
+        let given = req.metadata().get("authorization").map(|v| v.as_bytes()).unwrap_or_default();
+        if constant_time_eq(given, expected) {
+            Ok(req)
+        } else if given.is_empty() {
+            Err(tonic::Status::unauthenticated("this server needs `authorization: Bearer TOKEN` metadata"))
+        } else {
+            Err(tonic::Status::unauthenticated("wrong bearer token"))
+        }
+    }
+}
+
+/// Equality whose time does not depend on where the inputs differ (only on their lengths).
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
 /// Resolves on SIGINT or SIGTERM.

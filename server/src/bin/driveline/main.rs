@@ -70,6 +70,10 @@ struct ServeArgs {
     /// Largest request or response message in MiB.
     #[arg(long, value_name = "MIB", default_value_t = 64)]
     max_message_mib: usize,
+    /// Require `authorization: Bearer TOKEN` on every environment call, TOKEN being this file's
+    /// content (surrounding whitespace ignored); clients send it from `DRIVELINE_AUTH_TOKEN`.
+    #[arg(long, value_name = "FILE")]
+    auth_token_file: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -356,6 +360,21 @@ fn serve_cmd(a: &ServeArgs) -> Result<(), String> {
     if a.max_envs == 0 || a.max_message_mib == 0 || a.threads == Some(0) {
         return Err("--max-envs, --max-message-mib and --threads must be at least 1".into());
     }
+    let auth_token = match &a.auth_token_file {
+        None => None,
+        Some(path) => {
+            let text =
+                std::fs::read_to_string(path).map_err(|e| format!("--auth-token-file {}: {e}", path.display()))?;
+            let token = text.trim();
+            if token.is_empty() || !token.bytes().all(|b| b.is_ascii_graphic()) {
+                return Err(format!(
+                    "--auth-token-file {}: the token must be one word of printable ASCII",
+                    path.display()
+                ));
+            }
+            Some(token.to_owned())
+        }
+    };
     let defaults = driveline::service::ServeOptions::default();
     let opts = driveline::service::ServeOptions {
         listen: a.listen,
@@ -363,6 +382,7 @@ fn serve_cmd(a: &ServeArgs) -> Result<(), String> {
         idle_timeout: std::time::Duration::from_secs_f64(a.idle_timeout),
         threads: a.threads.unwrap_or(defaults.threads),
         max_message_bytes: a.max_message_mib << 20,
+        auth_token,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
