@@ -217,3 +217,23 @@ def test_bearer_token_authentication(driveline_bin, tmp_path, monkeypatch) -> No
         [str(driveline_bin), "serve", "--auth-token-file", str(token_file)], capture_output=True, text=True
     )
     assert bad.returncode != 0 and "printable ASCII" in bad.stderr
+
+
+def test_server_stop_and_message_limit_give_clear_errors(driveline_bin) -> None:
+    proc = subprocess.Popen(
+        [str(driveline_bin), "serve", "--listen", "127.0.0.1:0", "--max-message-mib", "1"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        backend = "grpc://" + proc.stdout.readline().strip().rsplit(" ", 1)[-1]
+        with pytest.raises(ResourceExhaustedError, match="max-message-mib"):
+            DrivelineVectorEnv("TipIn-v0", 300_000, backend=backend)
+        env = DrivelineVectorEnv("TipIn-v0", 2, backend=backend)
+        env.reset(seed=0)
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=10) == 0
+    # The server is gone: a clear ConnectionError at once, not a hang.
+    with pytest.raises(ConnectionError, match="UNAVAILABLE"):
+        env.step(np.zeros((2, 1), np.float32))

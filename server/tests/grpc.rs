@@ -382,3 +382,20 @@ async fn bearer_token_is_required_when_configured() {
         .status;
     assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
 }
+
+#[tokio::test]
+async fn batches_beyond_the_message_limit_are_refused_at_creation() {
+    let addr = start(ServeOptions { max_message_bytes: 1 << 20, ..Default::default() }).await;
+    let mut c = client(&addr).await;
+    let create = |n| pb::CreateBatchRequest { task: "TipIn-v0".into(), num_envs: n, seed: Some(0), config: None };
+    let err = c.create_batch(create(300_000)).await.unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted, "{err:?}");
+    assert!(err.message().contains("--max-message-mib"), "{}", err.message());
+    // The largest batch the message names is accepted and steps.
+    let most: u32 = err.message().rsplit("at most ").next().unwrap().split(' ').next().unwrap().parse().unwrap();
+    assert!(most > 1000, "{most}");
+    let id = c.create_batch(create(most)).await.unwrap().into_inner().batch_id;
+    c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
+    let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize] };
+    c.step(pb::StepRequest { batch_id: id, actions: Some(actions) }).await.unwrap();
+}

@@ -44,6 +44,9 @@ pub struct Registry {
     pub max_envs: usize,
     /// Batches unused for this long are freed.
     pub idle_timeout: Duration,
+    /// Largest message the server sends or accepts [bytes]: batches whose step responses would
+    /// exceed it are refused at creation.
+    pub max_message_bytes: usize,
     pool: Arc<rayon::ThreadPool>,
     counter: AtomicU64,
     salt: u64,
@@ -62,10 +65,17 @@ impl Registry {
             batches: Mutex::new(HashMap::new()),
             max_envs,
             idle_timeout,
+            max_message_bytes: usize::MAX,
             pool: Arc::new(pool),
             counter: AtomicU64::new(1),
             salt: splitmix64(&mut seed),
         }
+    }
+
+    /// The same registry with a message-size limit (see [`Registry::max_message_bytes`]).
+    pub fn with_max_message_bytes(mut self, bytes: usize) -> Self {
+        self.max_message_bytes = bytes;
+        self
     }
 
     fn map(&self) -> MutexGuard<'_, HashMap<String, Arc<Entry>>> {
@@ -81,6 +91,18 @@ impl Registry {
     pub fn create(&self, cfg: TaskConfig, num_envs: usize, seed: Option<u64>) -> Result<Arc<Entry>, Status> {
         if num_envs == 0 {
             return Err(Status::invalid_argument("num_envs must be at least 1"));
+        }
+        // A step response holds, per instance, observations (and final observations) as f32,
+        // the reward, two flags and the info row: refuse a batch that could never be stepped.
+        let obs_dim = crate::tasks::channels(cfg.task.family, cfg.observe).len();
+        let per_env = 2 * 4 * obs_dim + 8 + 3 + 8 * crate::batch::INFO_LEN;
+        let bytes = num_envs.saturating_mul(per_env).saturating_add(1024);
+        if bytes > self.max_message_bytes {
+            return Err(Status::resource_exhausted(format!(
+                "num_envs {num_envs}: a step response would take about {bytes} bytes, above the server's message limit of {} bytes (--max-message-mib); ask for at most {} instances",
+                self.max_message_bytes,
+                self.max_message_bytes.saturating_sub(1024) / per_env
+            )));
         }
         let mut map = self.map();
         let held: usize = map.values().map(|e| e.num_envs).sum();

@@ -59,7 +59,9 @@ pub async fn serve_on(
     shutdown: impl std::future::Future<Output = ()> + Send,
 ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let local = listener.local_addr()?;
-    let registry = Arc::new(Registry::new(opts.max_envs, opts.idle_timeout, opts.threads));
+    let registry = Arc::new(
+        Registry::new(opts.max_envs, opts.idle_timeout, opts.threads).with_max_message_bytes(opts.max_message_bytes),
+    );
     let service = DrivelineService::new(registry.clone());
 
     let (health_reporter, health) = tonic_health::server::health_reporter();
