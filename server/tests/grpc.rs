@@ -399,3 +399,60 @@ async fn batches_beyond_the_message_limit_are_refused_at_creation() {
     let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize] };
     c.step(pb::StepRequest { batch_id: id, actions: Some(actions) }).await.unwrap();
 }
+
+/// A bounded load test: 32 concurrent clients create, step and close batches for a fixed time;
+/// every result must equal the in-process engine's, the only errors allowed are the documented
+/// env limit, and the server holds nothing once they are done.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn thirty_two_clients_under_load_lose_nothing() {
+    let addr = start(ServeOptions { max_envs: 1500, ..Default::default() }).await;
+    let deadline = std::time::Instant::now() + Duration::from_secs(3);
+    let mut tasks = Vec::new();
+    for client_id in 0..32u64 {
+        let addr = addr.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut c = client(&addr).await;
+            let (mut served, mut refused, mut round) = (0usize, 0usize, 0u64);
+            while std::time::Instant::now() < deadline {
+                round += 1;
+                let n = 1 + ((client_id * 7 + round * 13) % 90) as usize;
+                let seed = client_id * 1000 + round;
+                let task = if (client_id + round) % 2 == 0 { "TipIn-v0" } else { "SpeedTrackingRobust-v0" };
+                let req =
+                    pb::CreateBatchRequest { task: task.into(), num_envs: n as u32, seed: Some(seed), config: None };
+                let id = match c.create_batch(req).await {
+                    Ok(r) => r.into_inner().batch_id,
+                    Err(e) if e.code() == Code::ResourceExhausted => {
+                        refused += 1;
+                        continue;
+                    }
+                    Err(e) => panic!("client {client_id}: {e:?}"),
+                };
+                let mut local = Local::new(task, n, seed, json!({}));
+                let mut obs = vec![0.0; n * local.env.obs_dim()];
+                local.env.reset(None, None, &mut obs).unwrap();
+                let reset = c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
+                assert_eq!(reset.into_inner().observations.unwrap().data, obs);
+                for k in 0..15 {
+                    let data: Vec<f32> = (0..n).map(|i| action(k, i)).collect();
+                    let actions = Some(pb::Tensor { shape: vec![n as u32, 1], data: data.clone() });
+                    let r = c.step(pb::StepRequest { batch_id: id.clone(), actions }).await.unwrap().into_inner();
+                    local.step(&data);
+                    assert_same(&local, &r, &format!("client {client_id} round {round} step {k}"));
+                    served += 1;
+                }
+                c.close_batch(pb::CloseBatchRequest { batch_id: id }).await.unwrap();
+            }
+            (served, refused)
+        }));
+    }
+    let mut served = 0;
+    for t in tasks {
+        served += t.await.unwrap().0;
+    }
+    assert!(served > 32 * 15, "only {served} steps served");
+    let mut c = client(&addr).await;
+    let left = c.list_batches(pb::ListBatchesRequest {}).await.unwrap().into_inner();
+    assert!(left.batches.is_empty(), "{} batches left", left.batches.len());
+    assert_eq!(left.total_envs, 0);
+}
