@@ -32,6 +32,17 @@ async fn client(addr: &str) -> DrivelineEnvClient<Channel> {
     panic!("server at {addr} did not come up");
 }
 
+/// The health status the server reports for the environment service.
+async fn env_health(channel: Channel) -> i32 {
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    health
+        .check(tonic_health::pb::HealthCheckRequest { service: "driveline.v1.DrivelineEnv".into() })
+        .await
+        .unwrap()
+        .into_inner()
+        .status
+}
+
 fn same_step_config(episode_seconds: f64) -> pb::BatchConfig {
     pb::BatchConfig {
         episode_seconds: Some(episode_seconds),
@@ -317,13 +328,7 @@ async fn spec_simulate_health_and_reflection_answer() {
     assert_eq!(&data.data[50 * sim.columns.len()..], local.row(50));
 
     let channel = Channel::from_shared(addr.clone()).unwrap().connect().await.unwrap();
-    let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
-    let status = health
-        .check(tonic_health::pb::HealthCheckRequest { service: "driveline.v1.DrivelineEnv".into() })
-        .await
-        .unwrap()
-        .into_inner()
-        .status;
+    let status = env_health(channel.clone()).await;
     assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
 
     use tonic_reflection::pb::{v1, v1alpha};
@@ -373,13 +378,7 @@ async fn bearer_token_is_required_when_configured() {
     assert_eq!(err.code(), Code::Unauthenticated);
     // Health checking stays open (load balancers probe without credentials).
     let channel = Channel::from_shared(addr.clone()).unwrap().connect().await.unwrap();
-    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
-    let status = health
-        .check(tonic_health::pb::HealthCheckRequest { service: "driveline.v1.DrivelineEnv".into() })
-        .await
-        .unwrap()
-        .into_inner()
-        .status;
+    let status = env_health(channel).await;
     assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
 }
 
