@@ -10,9 +10,11 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 pub fn env_err(e: EnvError) -> PyErr {
     match e {
         EnvError::NotReset | EnvError::NeedsReset(_) => PyRuntimeError::new_err(e.to_string()),
-        EnvError::Config(_) | EnvError::Shape { .. } | EnvError::NonFiniteAction { .. } | EnvError::NumEnvs(_) => {
-            PyValueError::new_err(e.to_string())
-        }
+        EnvError::Config(_)
+        | EnvError::Shape { .. }
+        | EnvError::NonFiniteAction { .. }
+        | EnvError::NumEnvs(_)
+        | EnvError::Snapshot(_) => PyValueError::new_err(e.to_string()),
     }
 }
 

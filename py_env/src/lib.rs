@@ -18,7 +18,7 @@ use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, ToPyArray};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 use serde_json::Value;
 
 use crate::error::{config_err, env_err, sim_err};
@@ -124,6 +124,22 @@ impl PyBatchEnv {
             out.extend(self.inner.state_of(i).iter().flat_map(|x| x.iter().copied()));
         }
         to_2d(py, out, n, NX)
+    }
+
+    /// The batch's complete state (plant, RNGs, clocks, scenarios, actuator and compensator
+    /// memory, last observations) as bytes, for `set_state` on a batch of the same task,
+    /// options and size.
+    fn get_state<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        let env = &self.inner;
+        let bytes = py.detach(|| env.snapshot());
+        PyBytes::new(py, &bytes)
+    }
+
+    /// Restores a `get_state` snapshot bit-exactly; a snapshot of another configuration or a
+    /// corrupt one raises ValueError and leaves the batch unchanged.
+    fn set_state(&mut self, py: Python<'_>, state: &[u8]) -> PyResult<()> {
+        let env = &mut self.inner;
+        py.detach(|| env.restore(state)).map_err(env_err)
     }
 
     #[getter]

@@ -455,3 +455,96 @@ async fn thirty_two_clients_under_load_lose_nothing() {
     assert!(left.batches.is_empty(), "{} batches left", left.batches.len());
     assert_eq!(left.total_envs, 0);
 }
+
+async fn save(c: &mut DrivelineEnvClient<Channel>, id: &str) -> Result<Vec<u8>, tonic::Status> {
+    let mut chunks = c.save_batch(pb::SaveBatchRequest { batch_id: id.into() }).await?.into_inner();
+    let mut bytes = Vec::new();
+    let mut count = 0;
+    while let Some(chunk) = chunks.next().await {
+        let chunk = chunk?;
+        if count == 0 {
+            bytes.reserve(chunk.total_bytes as usize);
+        }
+        bytes.extend_from_slice(&chunk.data);
+        count += 1;
+    }
+    Ok(bytes)
+}
+
+async fn restore(
+    c: &mut DrivelineEnvClient<Channel>,
+    id: &str,
+    bytes: &[u8],
+    chunk: usize,
+) -> Result<(), tonic::Status> {
+    let msgs: Vec<pb::RestoreBatchRequest> = bytes
+        .chunks(chunk)
+        .enumerate()
+        .map(|(k, d)| pb::RestoreBatchRequest {
+            batch_id: if k == 0 { id.into() } else { String::new() },
+            data: d.to_vec(),
+        })
+        .collect();
+    c.restore_batch(tokio_stream::iter(msgs)).await.map(|_| ())
+}
+
+/// SaveBatch on one server, RestoreBatch on another: the restored batch steps on exactly as the
+/// saved one (and as the in-process engine), the snapshot is the in-process snapshot's bytes, and
+/// bad snapshots are refused with the batch left as it was.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_batch_saved_on_one_server_continues_bit_exactly_on_another() {
+    let (a, b) = (start(ServeOptions::default()).await, start(ServeOptions::default()).await);
+    let (mut ca, mut cb) = (client(&a).await, client(&b).await);
+    // Large enough for a snapshot of several 1 MiB chunks.
+    let (task, n) = ("TipInRobust-v0", 3000);
+    let create = |seed| pb::CreateBatchRequest {
+        task: task.into(),
+        num_envs: n as u32,
+        seed: Some(seed),
+        config: Some(same_step_config(0.3)),
+    };
+    let step = |id: &str, k: usize| pb::StepRequest {
+        batch_id: id.into(),
+        actions: Some(pb::Tensor { shape: vec![n as u32, 1], data: (0..n).map(|i| action(k, i)).collect() }),
+    };
+    let ida = ca.create_batch(create(7)).await.unwrap().into_inner().batch_id;
+    let idb = cb.create_batch(create(8)).await.unwrap().into_inner().batch_id;
+    let mut local = Local::new(task, n, 7, json!({"episode_seconds": 0.3, "autoreset_mode": "same_step"}));
+    let mut obs = vec![0.0; n * local.env.obs_dim()];
+    local.env.reset(None, None, &mut obs).unwrap();
+    ca.reset(pb::ResetRequest { batch_id: ida.clone(), ..Default::default() }).await.unwrap();
+    cb.reset(pb::ResetRequest { batch_id: idb.clone(), ..Default::default() }).await.unwrap();
+    for k in 0..20 {
+        ca.step(step(&ida, k)).await.unwrap();
+        local.step(&step(&ida, k).actions.unwrap().data);
+    }
+    let bytes = save(&mut ca, &ida).await.unwrap();
+    assert!(bytes.len() > 1 << 20, "{} bytes: more than one chunk", bytes.len());
+    assert_eq!(bytes, local.env.snapshot(), "the same bytes as the in-process snapshot");
+
+    // Bad snapshots: NOT_FOUND, INVALID_ARGUMENT (corrupt, other configuration), RESOURCE_EXHAUSTED
+    // (larger than any snapshot of the batch); none changes the batch.
+    let before = save(&mut cb, &idb).await.unwrap();
+    assert_eq!(restore(&mut cb, "b-nope", &bytes, 1 << 20).await.unwrap_err().code(), Code::NotFound);
+    let mut corrupt = bytes.clone();
+    corrupt[100] ^= 1;
+    let e = restore(&mut cb, &idb, &corrupt, 1 << 20).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().contains("checksum"), "{}", e.message());
+    let small = Local::new(task, 2, 7, json!({})).env.snapshot();
+    let e = restore(&mut cb, &idb, &small, 1 << 20).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().contains("configuration"), "{}", e.message());
+    let huge = vec![0u8; 40 << 20];
+    assert_eq!(restore(&mut cb, &idb, &huge, 4 << 20).await.unwrap_err().code(), Code::ResourceExhausted);
+    assert_eq!(save(&mut cb, &idb).await.unwrap(), before, "failed restores change nothing");
+
+    restore(&mut cb, &idb, &bytes, 300_000).await.unwrap();
+    for k in 20..50 {
+        let ra = ca.step(step(&ida, k)).await.unwrap().into_inner();
+        let rb = cb.step(step(&idb, k)).await.unwrap().into_inner();
+        local.step(&step(&ida, k).actions.unwrap().data);
+        assert_same(&local, &ra, &format!("saved batch, step {k}"));
+        assert_same(&local, &rb, &format!("restored batch, step {k}"));
+    }
+}

@@ -49,6 +49,13 @@ class BatchEnv:
         :raises ValueError: not a batch of one, non-finite action.
         :raises RuntimeError: step before reset; the episode has ended (autoreset disabled).
         """
+    def get_state(self) -> bytes:
+        """The batch's complete state as an opaque snapshot."""
+    def set_state(self, state: bytes) -> None:
+        """Restores a ``get_state`` snapshot bit-exactly.
+
+        :raises ValueError: a snapshot of another task, configuration or size; a corrupt one.
+        """
     def plant_state(self) -> npt.NDArray[np.float64]:
         """True plant state, shape (num_envs, 7)."""
     @property

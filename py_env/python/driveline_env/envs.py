@@ -90,6 +90,12 @@ def _seeds(seed: int | list[int] | None, num_envs: int) -> np.ndarray | None:
     return np.asarray(seeds, dtype=np.uint64)
 
 
+def _snapshot_bytes(state: Any) -> bytes:
+    if not isinstance(state, (bytes, bytearray, memoryview)):
+        raise TypeError(f"state must be the bytes get_state() returned, got {type(state).__name__}")
+    return bytes(state)
+
+
 class DrivelineVectorEnv(VectorEnv):
     """``num_envs`` driveline instances of one task, stepped by the Rust engine in one call.
 
@@ -176,6 +182,22 @@ class DrivelineVectorEnv(VectorEnv):
             out["_" + name] = mask
         return out
 
+    def get_state(self) -> bytes:
+        """The complete state of every instance (plant, RNG, episode clock, scenario, actuator and
+        compensator memory, last observation) as an opaque snapshot.
+
+        ``set_state`` on an env of the same task, options and ``num_envs`` (in this process or
+        another, in-process or over gRPC) continues bit-exactly: the same actions give the same
+        observations, rewards and flags as without the interruption. Picklable bytes: store them
+        with a checkpoint.
+        """
+        return self._batch.get_state()
+
+    def set_state(self, state: bytes) -> None:
+        """Restores a ``get_state`` snapshot. One of another task, configuration or size, or a
+        corrupt one, raises ``ValueError`` and leaves the env unchanged."""
+        self._batch.set_state(_snapshot_bytes(state))
+
     def plant_state(self) -> np.ndarray:
         """True plant state (num_envs, 7): three twists [rad], four speeds [rad/s]."""
         return self._batch.plant_state()
@@ -255,6 +277,18 @@ class DrivelineEnv(gym.Env):
         from driveline_env.render import draw_episode
 
         return draw_episode(self.spec_dict, self._history)
+
+    def get_state(self) -> bytes:
+        """The instance's complete state as an opaque snapshot (see
+        ``DrivelineVectorEnv.get_state``)."""
+        return self._batch.get_state()
+
+    def set_state(self, state: bytes) -> None:
+        """Restores a ``get_state`` snapshot bit-exactly (``ValueError`` if it does not fit; the
+        env is then unchanged). The render history restarts at the restored instant."""
+        self._batch.set_state(_snapshot_bytes(state))
+        self._t = 0.0
+        self._history = []
 
     def plant_state(self) -> np.ndarray:
         """True plant state (7,): three twists [rad], four speeds [rad/s]."""

@@ -339,6 +339,26 @@ class RemoteBatch:
             self._requests.put(None)
         self._requests, self._responses = None, None
 
+    def get_state(self) -> bytes:
+        """The batch's snapshot (``SaveBatch``): the same bytes as the in-process ``get_state``."""
+        with self._lock:
+            try:
+                chunks = self._stub.SaveBatch(pb.SaveBatchRequest(batch_id=self.batch_id), timeout=self.timeout)
+                return b"".join(c.data for c in chunks)
+            except grpc.RpcError as e:
+                raise _error(e) from None
+
+    def set_state(self, state: bytes) -> None:
+        """Restores a snapshot (``RestoreBatch``, in 1 MiB chunks)."""
+        data = bytes(state)
+        chunk = 1 << 20
+        msgs = [
+            pb.RestoreBatchRequest(batch_id=self.batch_id if k == 0 else "", data=data[k : k + chunk])
+            for k in range(0, max(len(data), 1), chunk)
+        ]
+        with self._lock:
+            self._call(self._stub.RestoreBatch, iter(msgs))
+
     def plant_state(self) -> np.ndarray:
         raise RuntimeError("plant_state is not served over gRPC: create the env with observe='full'")
 

@@ -18,7 +18,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from driveline_env import _core
-from driveline_env.envs import _seeds, as_actions, spaces_from_spec
+from driveline_env.envs import _seeds, _snapshot_bytes, as_actions, spaces_from_spec
 from driveline_env.options import close_batch, open_batch, task_name
 
 
@@ -103,6 +103,15 @@ class DrivelineVecEnv(VecEnv):
                 infos[i]["terminal_observation"] = final_obs[i]
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
         return obs, reward.astype(np.float32), dones, infos
+
+    def get_state(self) -> bytes:
+        """Snapshot of every instance's complete state (see ``DrivelineVectorEnv.get_state``):
+        save it with a checkpoint to resume training on exactly the same episodes."""
+        return self._batch.get_state()
+
+    def set_state(self, state: bytes) -> None:
+        """Restores a ``get_state`` snapshot bit-exactly (``ValueError`` if it does not fit)."""
+        self._batch.set_state(_snapshot_bytes(state))
 
     def close(self) -> None:
         close_batch(self._batch)

@@ -54,6 +54,8 @@ pub enum EnvError {
     NotReset,
     #[error("env {0} has ended its episode and autoreset is disabled: reset it (reset with a mask) before stepping")]
     NeedsReset(usize),
+    #[error("cannot restore this snapshot: {0}")]
+    Snapshot(String),
 }
 
 /// Caller-provided output buffers of one step (row-major, `N` rows).
@@ -753,6 +755,8 @@ fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64,
         *o = vals[k].clamp(c.low, c.high) as f32;
     }
 }
+
+pub mod snapshot;
 
 #[cfg(test)]
 mod tests;

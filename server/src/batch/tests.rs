@@ -1,4 +1,5 @@
 use super::*;
+use crate::tasks::TASK_NAMES;
 use serde_json::json;
 
 type Bufs = StepBuffers;
@@ -376,4 +377,116 @@ fn noop_model_holds_the_state_and_still_times_out() {
         assert!(b.truncated.iter().all(|&t| t == (k == 5)), "step {k}");
     }
     assert!(BatchEnv::new("TipIn-v0", 2, None, &json!({"noop_model": 1}), None).is_err());
+}
+
+/// Feedback-like actions that differ per instance and step (pass-through plus a wobble).
+fn wobble_actions(env: &BatchEnv, obs: &[f32], k: usize) -> Vec<f32> {
+    let mut a = pass_through_actions(env, obs);
+    for (i, v) in a.iter_mut().enumerate() {
+        *v += 0.3 * ((k * 7 + i * 3) as f32 * 0.37).sin();
+    }
+    a
+}
+
+/// `steps` steps of wobble actions; every output of every step.
+fn continue_run(env: &mut BatchEnv, obs: &[f32], from: usize, steps: usize) -> Vec<Bufs> {
+    let mut b = Bufs::for_env(env);
+    b.obs.copy_from_slice(obs);
+    (from..from + steps)
+        .map(|k| {
+            let a = wobble_actions(env, &b.obs, k);
+            b.step(env, &a).unwrap();
+            b.clone()
+        })
+        .collect()
+}
+
+#[test]
+fn a_restored_snapshot_continues_bit_exactly() {
+    // Every task (randomised parameters, noise, delay and lag in the robust ones), with and
+    // without the compensator, both autoreset modes that step through episode ends.
+    for task in TASK_NAMES {
+        for (comp, mode) in [(false, "next_step"), (true, "next_step"), (false, "same_step"), (true, "same_step")] {
+            let opts = json!({"compensator": comp, "autoreset_mode": mode, "episode_seconds": 0.6});
+            let mut a = BatchEnv::new(task, 21, Some(5), &opts, Some(2)).unwrap();
+            let mut b = Bufs::for_env(&a);
+            a.reset(None, None, &mut b.obs).unwrap();
+            let first = continue_run(&mut a, &b.obs, 0, 45);
+            let obs = first.last().unwrap().obs.clone();
+            let snap = a.snapshot();
+            let want = continue_run(&mut a, &obs, 45, 100);
+            // Another seed and thread count: everything that matters comes from the snapshot.
+            let mut other = BatchEnv::new(task, 21, Some(999), &opts, Some(1)).unwrap();
+            other.restore(&snap).unwrap();
+            assert_eq!(other.snapshot(), snap, "{task} {comp} {mode}: restore ∘ snapshot is the identity");
+            let got = continue_run(&mut other, &obs, 45, 100);
+            assert_eq!(got, want, "{task} compensator={comp} {mode}");
+        }
+    }
+}
+
+#[test]
+fn a_snapshot_before_the_first_reset_restores_an_unstarted_batch() {
+    let opts = json!({});
+    let fresh = BatchEnv::new("TipIn-v0", 3, Some(1), &opts, Some(1)).unwrap();
+    let mut env = BatchEnv::new("TipIn-v0", 3, Some(2), &opts, Some(1)).unwrap();
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    env.restore(&fresh.snapshot()).unwrap();
+    assert_eq!(b.step(&mut env, &[0.0; 3]).unwrap_err(), EnvError::NotReset);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let mut c = Bufs::for_env(&env);
+    let mut fresh = fresh;
+    fresh.reset(None, None, &mut c.obs).unwrap();
+    assert_eq!(b.obs, c.obs, "seeded as the snapshot's batch (seed 1), not its own (seed 2)");
+}
+
+#[test]
+fn a_bad_snapshot_is_an_error_and_changes_nothing() {
+    let opts = json!({"episode_seconds": 1.0});
+    let mut src = BatchEnv::new("TipInRobust-v0", 4, Some(3), &opts, Some(1)).unwrap();
+    let mut b = Bufs::for_env(&src);
+    src.reset(None, None, &mut b.obs).unwrap();
+    b.step(&mut src, &[0.1; 4]).unwrap();
+    let good = src.snapshot();
+    let mut env = BatchEnv::new("TipInRobust-v0", 4, Some(8), &opts, Some(1)).unwrap();
+    env.reset(None, None, &mut b.obs).unwrap();
+    let before = env.snapshot();
+    let snapshot_error = |r: Result<(), EnvError>| match r {
+        Err(EnvError::Snapshot(why)) => why,
+        other => panic!("expected a snapshot error, got {other:?}"),
+    };
+    let other_task = BatchEnv::new("TipIn-v0", 4, Some(3), &opts, Some(1)).unwrap().snapshot();
+    assert!(snapshot_error(env.restore(&other_task)).contains("another task or configuration"));
+    let other_opts = BatchEnv::new("TipInRobust-v0", 4, Some(3), &json!({}), Some(1)).unwrap().snapshot();
+    assert!(snapshot_error(env.restore(&other_opts)).contains("configuration"));
+    let other_n = BatchEnv::new("TipInRobust-v0", 5, Some(3), &opts, Some(1)).unwrap().snapshot();
+    assert!(snapshot_error(env.restore(&other_n)).contains("5 instances"));
+    assert!(snapshot_error(env.restore(b"")).contains("truncated"));
+    assert!(snapshot_error(env.restore(b"not a snapshot at all")).contains("not a driveline"));
+    assert!(snapshot_error(env.restore(&good[..good.len() - 9])).contains("checksum"));
+    let mut flipped = good.clone();
+    flipped[good.len() / 2] ^= 4;
+    assert!(snapshot_error(env.restore(&flipped)).contains("checksum"));
+    // Well-sealed but malformed records: a NaN plant state, a bad flag, a bumped version.
+    let mut nan = good.clone();
+    let header = 8 + 4 + 4 + u32::from_le_bytes(good[12..16].try_into().unwrap()) as usize + 8 + 1;
+    nan[header..header + 8].copy_from_slice(&f64::NAN.to_bits().to_le_bytes());
+    snapshot::reseal(&mut nan);
+    assert!(snapshot_error(env.restore(&nan)).contains("plant state is NaN"));
+    let mut flag = good.clone();
+    flag[header - 1] = 7;
+    snapshot::reseal(&mut flag);
+    assert!(snapshot_error(env.restore(&flag)).contains("flag 7"));
+    let mut version = good.clone();
+    version[8] = 9;
+    snapshot::reseal(&mut version);
+    assert!(snapshot_error(env.restore(&version)).contains("version 9"));
+    let mut longer = good.clone();
+    longer.splice(good.len() - 8..good.len() - 8, [0u8; 3]);
+    snapshot::reseal(&mut longer);
+    assert!(snapshot_error(env.restore(&longer)).contains("after the last instance"));
+    assert_eq!(env.snapshot(), before, "failed restores leave the batch as it was");
+    env.restore(&good).unwrap();
+    assert_eq!(env.snapshot(), good);
 }

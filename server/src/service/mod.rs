@@ -76,6 +76,9 @@ fn step_batch(registry: &Registry, req: pb::StepRequest) -> Result<pb::StepRespo
     })
 }
 
+/// Chunk size of streamed snapshots (well below every message limit).
+const SNAPSHOT_CHUNK: usize = 1 << 20;
+
 type StepStreamOut = Pin<Box<dyn Stream<Item = Result<pb::StepStreamResponse, Status>> + Send>>;
 
 #[tonic::async_trait]
@@ -147,6 +150,52 @@ impl DrivelineEnv for DrivelineService {
             }
         });
         Ok(Response::new(out))
+    }
+
+    type SaveBatchStream = Pin<Box<dyn Stream<Item = Result<pb::SaveBatchResponse, Status>> + Send>>;
+
+    async fn save_batch(&self, req: Request<pb::SaveBatchRequest>) -> Result<Response<Self::SaveBatchStream>, Status> {
+        let entry = self.registry.get(&req.into_inner().batch_id)?;
+        let bytes = blocking(move || Ok(entry.lock().snapshot())).await?;
+        let total = bytes.len() as u64;
+        let chunks: Vec<Result<pb::SaveBatchResponse, Status>> = bytes
+            .chunks(SNAPSHOT_CHUNK)
+            .enumerate()
+            .map(|(k, c)| Ok(pb::SaveBatchResponse { data: c.to_vec(), total_bytes: if k == 0 { total } else { 0 } }))
+            .collect();
+        Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
+    }
+
+    async fn restore_batch(
+        &self,
+        req: Request<Streaming<pb::RestoreBatchRequest>>,
+    ) -> Result<Response<pb::RestoreBatchResponse>, Status> {
+        let mut inbound = req.into_inner();
+        let first = inbound.next().await.ok_or_else(|| Status::invalid_argument("RestoreBatch: no message"))??;
+        let entry = self.registry.get(&first.batch_id)?;
+        // Bounded by what a snapshot of this batch can take: a client cannot make the server
+        // buffer more.
+        let limit = entry.lock().max_snapshot_bytes();
+        let mut data = Vec::new();
+        let mut next = Some(first);
+        while let Some(msg) = next {
+            if !msg.batch_id.is_empty() && msg.batch_id != entry.id {
+                return Err(Status::invalid_argument(format!(
+                    "batch_id {:?}: one RestoreBatch call restores one batch ({:?})",
+                    msg.batch_id, entry.id
+                )));
+            }
+            if data.len() + msg.data.len() > limit {
+                return Err(Status::resource_exhausted(format!(
+                    "snapshot: more than {limit} bytes, larger than any snapshot of batch {:?}",
+                    entry.id
+                )));
+            }
+            data.extend_from_slice(&msg.data);
+            next = inbound.next().await.transpose()?;
+        }
+        blocking(move || entry.lock().restore(&data).map_err(env_status)).await?;
+        Ok(Response::new(pb::RestoreBatchResponse {}))
     }
 
     async fn close_batch(

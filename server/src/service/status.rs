@@ -8,7 +8,7 @@ use crate::tasks::ConfigError;
 
 pub fn env_status(e: EnvError) -> Status {
     match &e {
-        EnvError::Config(_) | EnvError::Shape { .. } | EnvError::NonFiniteAction { .. } => {
+        EnvError::Config(_) | EnvError::Shape { .. } | EnvError::NonFiniteAction { .. } | EnvError::Snapshot(_) => {
             Status::invalid_argument(e.to_string())
         }
         EnvError::NumEnvs(n) if *n > MAX_ENVS => Status::resource_exhausted(e.to_string()),

@@ -327,6 +327,32 @@ class CloseBatchResponse(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...
 
+class SaveBatchRequest(_message.Message):
+    __slots__ = ("batch_id",)
+    BATCH_ID_FIELD_NUMBER: _ClassVar[int]
+    batch_id: str
+    def __init__(self, batch_id: _Optional[str] = ...) -> None: ...
+
+class SaveBatchResponse(_message.Message):
+    __slots__ = ("data", "total_bytes")
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    TOTAL_BYTES_FIELD_NUMBER: _ClassVar[int]
+    data: bytes
+    total_bytes: int
+    def __init__(self, data: _Optional[bytes] = ..., total_bytes: _Optional[int] = ...) -> None: ...
+
+class RestoreBatchRequest(_message.Message):
+    __slots__ = ("batch_id", "data")
+    BATCH_ID_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    batch_id: str
+    data: bytes
+    def __init__(self, batch_id: _Optional[str] = ..., data: _Optional[bytes] = ...) -> None: ...
+
+class RestoreBatchResponse(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
 class ListBatchesRequest(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...

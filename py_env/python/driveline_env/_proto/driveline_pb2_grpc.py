@@ -76,6 +76,16 @@ class DrivelineEnvStub:
                 request_serializer=driveline_dot_v1_dot_driveline__pb2.SimulateRequest.SerializeToString,
                 response_deserializer=driveline_dot_v1_dot_driveline__pb2.SimulateResponse.FromString,
                 _registered_method=True)
+        self.SaveBatch = channel.unary_stream(
+                '/driveline.v1.DrivelineEnv/SaveBatch',
+                request_serializer=driveline_dot_v1_dot_driveline__pb2.SaveBatchRequest.SerializeToString,
+                response_deserializer=driveline_dot_v1_dot_driveline__pb2.SaveBatchResponse.FromString,
+                _registered_method=True)
+        self.RestoreBatch = channel.stream_unary(
+                '/driveline.v1.DrivelineEnv/RestoreBatch',
+                request_serializer=driveline_dot_v1_dot_driveline__pb2.RestoreBatchRequest.SerializeToString,
+                response_deserializer=driveline_dot_v1_dot_driveline__pb2.RestoreBatchResponse.FromString,
+                _registered_method=True)
 
 
 class DrivelineEnvServicer:
@@ -140,6 +150,24 @@ class DrivelineEnvServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def SaveBatch(self, request, context):
+        """The complete state of a batch (plant, RNGs, episode clocks, scenarios, actuator and
+        compensator memory, last observations) as an opaque snapshot, streamed in chunks. The same
+        bytes as the Python package's get_state().
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def RestoreBatch(self, request_iterator, context):
+        """Restores a snapshot into a batch of the same task, resolved options and size (on this or
+        another server, or in-process): stepping on gives bit-identical results to the batch it was
+        saved from. A snapshot that does not fit or is corrupt is INVALID_ARGUMENT and changes nothing.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_DrivelineEnvServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -182,6 +210,16 @@ def add_DrivelineEnvServicer_to_server(servicer, server):
                     servicer.Simulate,
                     request_deserializer=driveline_dot_v1_dot_driveline__pb2.SimulateRequest.FromString,
                     response_serializer=driveline_dot_v1_dot_driveline__pb2.SimulateResponse.SerializeToString,
+            ),
+            'SaveBatch': grpc.unary_stream_rpc_method_handler(
+                    servicer.SaveBatch,
+                    request_deserializer=driveline_dot_v1_dot_driveline__pb2.SaveBatchRequest.FromString,
+                    response_serializer=driveline_dot_v1_dot_driveline__pb2.SaveBatchResponse.SerializeToString,
+            ),
+            'RestoreBatch': grpc.stream_unary_rpc_method_handler(
+                    servicer.RestoreBatch,
+                    request_deserializer=driveline_dot_v1_dot_driveline__pb2.RestoreBatchRequest.FromString,
+                    response_serializer=driveline_dot_v1_dot_driveline__pb2.RestoreBatchResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -401,6 +439,60 @@ class DrivelineEnv:
             '/driveline.v1.DrivelineEnv/Simulate',
             driveline_dot_v1_dot_driveline__pb2.SimulateRequest.SerializeToString,
             driveline_dot_v1_dot_driveline__pb2.SimulateResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def SaveBatch(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_stream(
+            request,
+            target,
+            '/driveline.v1.DrivelineEnv/SaveBatch',
+            driveline_dot_v1_dot_driveline__pb2.SaveBatchRequest.SerializeToString,
+            driveline_dot_v1_dot_driveline__pb2.SaveBatchResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RestoreBatch(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_unary(
+            request_iterator,
+            target,
+            '/driveline.v1.DrivelineEnv/RestoreBatch',
+            driveline_dot_v1_dot_driveline__pb2.RestoreBatchRequest.SerializeToString,
+            driveline_dot_v1_dot_driveline__pb2.RestoreBatchResponse.FromString,
             options,
             channel_credentials,
             insecure,
