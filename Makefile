@@ -14,7 +14,7 @@ STAMPS := .stamps
 BIN := target/release/driveline
 RESULTS := results
 
-.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc bench-perf designs train clean
+.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc bench-perf designs train fuzz clean
 
 benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	@mkdir -p $(RESULTS)
@@ -67,6 +67,22 @@ bench-grpc: build $(STAMPS)/py_env
 bench-perf: build $(STAMPS)/py_env
 	cargo build --release -p driveline --example client
 	$(PY) py_env/benchmarks/bench_perf.py --out $(RESULTS)/performance.md
+
+# Coverage-guided fuzzing (libFuzzer through cargo-fuzz, installed once into .tools/) of every
+# target in fuzz/fuzz_targets for FUZZ_SECONDS each, growing fuzz/corpus/TARGET; a finding stops
+# with the input in fuzz/artifacts/TARGET. cargo-fuzz needs nightly compiler flags:
+# RUSTC_BOOTSTRAP=1 lets the machine's one stable toolchain accept them. The corpus replay runs
+# in `make test` (fuzz/tests/corpus.rs).
+FUZZ_SECONDS ?= 60
+FUZZ_TARGETS := request_decoding step_path snapshot cli_inputs
+fuzz:
+	test -x .tools/bin/cargo-fuzz || cargo install cargo-fuzz --locked --root .tools
+	@set -eo pipefail; for t in $(FUZZ_TARGETS); do \
+		echo "== fuzz $$t ($(FUZZ_SECONDS) s)"; \
+		PATH=$(abspath .tools/bin):$$PATH RUSTC_BOOTSTRAP=1 cargo fuzz run -s none --features libfuzzer $$t fuzz/corpus/$$t -- \
+			-max_total_time=$(FUZZ_SECONDS) -timeout=10 -rss_limit_mb=4096 -print_final_stats=1 2>&1 \
+			| grep -E "^(Done|stat::number_of_executed_units|stat::peak_rss_mb|==|thread|SUMMARY)|panicked|NEW_FUNC" | grep -v NEW_FUNC; \
+	done
 
 # Python-path throughput: vector env, gymnasium.make, NumPy baseline (README table).
 bench-env: $(STAMPS)/py_env

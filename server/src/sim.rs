@@ -255,6 +255,13 @@ fn run(
         let u = command(t);
         let te = if comp.is_some() { te_last } else { u };
         traj.push(t, u, te, model, &x, rigid.accel(w_rigid, u));
+        // Outputs overflow before the state does (accelerations under absurd torques).
+        if !traj.row(k).iter().all(|v| v.is_finite()) {
+            return Err(SimError::Diverged { t });
+        }
+    }
+    if !traj.row(0).iter().all(|v| v.is_finite()) {
+        return Err(SimError::Diverged { t: 0.0 });
     }
     Ok(traj)
 }

@@ -396,6 +396,13 @@ async fn batches_beyond_the_message_limit_are_refused_at_creation() {
     let id = c.create_batch(create(most)).await.unwrap().into_inner().batch_id;
     c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
     let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize] };
+    c.step(pb::StepRequest { batch_id: id.clone(), actions: Some(actions) }).await.unwrap();
+    // A request above the limit: RESOURCE_EXHAUSTED, and the batch steps on.
+    let huge = pb::Tensor { shape: vec![most, 1], data: vec![0.0; 1 << 19] };
+    let err = c.step(pb::StepRequest { batch_id: id.clone(), actions: Some(huge) }).await.unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted, "{err:?}");
+    assert!(err.message().contains("decoded message length too large"), "{}", err.message());
+    let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize] };
     c.step(pb::StepRequest { batch_id: id, actions: Some(actions) }).await.unwrap();
 }
 
@@ -445,11 +452,16 @@ async fn thirty_two_clients_under_load_lose_nothing() {
             (served, refused)
         }));
     }
-    let mut served = 0;
+    let (mut served, mut refused) = (0, 0);
     for t in tasks {
-        served += t.await.unwrap().0;
+        let (s, r) = t.await.unwrap();
+        served += s;
+        refused += r;
     }
     assert!(served > 32 * 15, "only {served} steps served");
+    println!(
+        "load test: 32 clients, 3 s: {served} steps served and checked, {refused} creations refused at the env limit"
+    );
     let mut c = client(&addr).await;
     let left = c.list_batches(pb::ListBatchesRequest {}).await.unwrap().into_inner();
     assert!(left.batches.is_empty(), "{} batches left", left.batches.len());
@@ -547,4 +559,37 @@ async fn a_batch_saved_on_one_server_continues_bit_exactly_on_another() {
         assert_same(&local, &ra, &format!("saved batch, step {k}"));
         assert_same(&local, &rb, &format!("restored batch, step {k}"));
     }
+}
+
+/// `--tls-cert/--tls-key`: a TLS client that trusts the certificate is served; a plaintext
+/// client is not. (tests/data/tls: a self-signed test certificate for localhost and 127.0.0.1.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_serves_tls_clients_only() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/tls");
+    let (cert, key) = (std::fs::read(dir.join("server.crt")).unwrap(), std::fs::read(dir.join("server.key")).unwrap());
+    let tls = driveline::service::TlsIdentity { cert_pem: cert.clone(), key_pem: key };
+    let addr = start(ServeOptions { tls: Some(tls), ..Default::default() }).await;
+    let port = addr.rsplit(':').next().unwrap().to_owned();
+    let config = tonic::transport::ClientTlsConfig::new()
+        .ca_certificate(tonic::transport::Certificate::from_pem(&cert))
+        .domain_name("localhost");
+    let channel = Channel::from_shared(format!("https://localhost:{port}"))
+        .unwrap()
+        .tls_config(config)
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut c = DrivelineEnvClient::new(channel);
+    let spec = c.get_spec(pb::GetSpecRequest { task: "TipIn-v0".into(), config: None }).await.unwrap();
+    assert_eq!(spec.into_inner().spec.unwrap().task, "TipIn-v0");
+    let plain = Channel::from_shared(addr).unwrap().connect().await;
+    let refused = match plain {
+        Err(_) => true,
+        Ok(ch) => DrivelineEnvClient::new(ch)
+            .get_spec(pb::GetSpecRequest { task: "TipIn-v0".into(), config: None })
+            .await
+            .is_err(),
+    };
+    assert!(refused, "a plaintext client must not be served by a TLS server");
 }

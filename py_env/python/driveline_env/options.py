@@ -69,11 +69,13 @@ def open_batch(
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     if backend in (None, "inprocess"):
         return _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)
-    if isinstance(backend, str) and backend.startswith("grpc://"):
+    if isinstance(backend, str) and backend.startswith(("grpc://", "grpcs://")):
         from driveline_env.remote import RemoteBatch, parse_backend
 
-        address, stream = parse_backend(backend)
+        address, stream, tls = parse_backend(backend)
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-        return RemoteBatch(address, task_name(task), int(num_envs), options, seed=seed, stream=stream)
-    raise ValueError(f"unsupported backend {backend!r}: use None, 'inprocess' or 'grpc://HOST:PORT'")
+        return RemoteBatch(address, task_name(task), int(num_envs), options, seed=seed, stream=stream, tls=tls)
+    raise ValueError(
+        f"unsupported backend {backend!r}: use None, 'inprocess', 'grpc://HOST:PORT' or 'grpcs://HOST:PORT'"
+    )

@@ -2,7 +2,9 @@
 in-process ``_core.BatchEnv`` so that every environment class works on either (extra ``[grpc]``).
 
 ``backend="grpc://HOST:PORT"`` steps over the ``StepStream`` RPC (one persistent stream, lowest
-latency); ``grpc://HOST:PORT?stream=0`` uses one unary ``Step`` call per step. Either gives
+latency); ``grpc://HOST:PORT?stream=0`` uses one unary ``Step`` call per step; ``grpcs://`` connects
+over TLS (servers started with ``--tls-cert``/``--tls-key``), trusting the CA file named by
+``DRIVELINE_TLS_CA`` or else the system's roots. ``DRIVELINE_AUTH_TOKEN`` sends a bearer token. Either gives
 bit-identical observations, rewards and flags to the in-process backend for the same task, options
 and seeds. Status codes become the exceptions the in-process backend raises: INVALID_ARGUMENT →
 ``ValueError``, FAILED_PRECONDITION → ``RuntimeError``, NOT_FOUND → ``LookupError``,
@@ -199,15 +201,28 @@ def _array(t: pb.Tensor | pb.DoubleTensor, dtype: type) -> np.ndarray:
     return np.asarray(t.data, dtype=dtype).reshape(tuple(t.shape))
 
 
-def parse_backend(backend: str) -> tuple[str, bool]:
-    """``grpc://HOST:PORT[?stream=0|1]`` → (address, stream)."""
+def parse_backend(backend: str) -> tuple[str, bool, bool]:
+    """``grpc[s]://HOST:PORT[?stream=0|1]`` → (address, stream, tls)."""
     url = urlsplit(backend)
-    if url.scheme != "grpc" or not url.netloc:
-        raise ValueError(f"backend must look like grpc://HOST:PORT, got {backend!r}")
+    if url.scheme not in ("grpc", "grpcs") or not url.netloc:
+        raise ValueError(f"backend must look like grpc://HOST:PORT or grpcs://HOST:PORT, got {backend!r}")
     stream = parse_qs(url.query).get("stream", ["1"])[0]
     if stream not in ("0", "1"):
         raise ValueError(f"backend {backend!r}: stream must be 0 or 1")
-    return url.netloc, stream == "1"
+    return url.netloc, stream == "1", url.scheme == "grpcs"
+
+
+def _tls_credentials() -> grpc.ChannelCredentials:
+    """TLS credentials: the CA certificate in ``DRIVELINE_TLS_CA`` (a private CA or a self-signed
+    server certificate), else the system's roots."""
+    path = os.environ.get("DRIVELINE_TLS_CA", "").strip()
+    if not path:
+        return grpc.ssl_channel_credentials()
+    try:
+        with open(path, "rb") as f:
+            return grpc.ssl_channel_credentials(root_certificates=f.read())
+    except OSError as e:
+        raise ValueError(f"DRIVELINE_TLS_CA={path}: {e}") from None
 
 
 class _CallDetails(
@@ -254,14 +269,16 @@ class RemoteBatch:
         *,
         seed: int | None = None,
         stream: bool = True,
+        tls: bool = False,
         timeout: float = 30.0,
     ) -> None:
         self.address = address
         self.timeout = timeout
-        self._channel = grpc.insecure_channel(
-            address,
-            options=[("grpc.max_receive_message_length", 64 << 20), ("grpc.max_send_message_length", 64 << 20)],
-        )
+        limits = [("grpc.max_receive_message_length", 64 << 20), ("grpc.max_send_message_length", 64 << 20)]
+        if tls:
+            self._channel = grpc.secure_channel(address, _tls_credentials(), options=limits)
+        else:
+            self._channel = grpc.insecure_channel(address, options=limits)
         token = os.environ.get("DRIVELINE_AUTH_TOKEN", "").strip()
         if token:
             self._channel = grpc.intercept_channel(self._channel, _BearerToken(token))

@@ -673,18 +673,10 @@ fn step_instance(
     let truncated = inst.steps as usize >= cfg.episode_steps();
     let torque_rate_sq = (cmd - inst.prev_cmd).powi(2);
     inst.prev_cmd = cmd;
-    let diverged = !x.iter().all(|v| v.is_finite()) || !e_sq.is_finite() || !j_sq.is_finite();
-    if diverged {
-        // Never hand non-finite values on: keep the last observation, flag it, end the episode.
-        info.fill(0.0);
-        info[INFO_LEN - 1] = 1.0;
-        *x = State::zeros();
-        return (0.0, true, truncated);
-    }
     let (track_error_sq, jerk_rms_sq) = (e_sq / period, j_sq / period);
     let w = cfg.reward_weights;
     let terms = [-w.track * track_error_sq, -w.jerk * jerk_rms_sq, -w.torque_rate * torque_rate_sq];
-    info.copy_from_slice(&[
+    let row = [
         track_error_sq,
         jerk_rms_sq,
         torque_rate_sq,
@@ -697,7 +689,18 @@ fn step_instance(
         reference(inst, inst.t, demand),
         inst.te,
         0.0,
-    ]);
+    ];
+    let diverged = !x.iter().all(|v| v.is_finite())
+        || !row.iter().all(|v| v.is_finite())
+        || !terms.iter().sum::<f64>().is_finite();
+    if diverged {
+        // Never hand non-finite values on: keep the last observation, flag it, end the episode.
+        info.fill(0.0);
+        info[INFO_LEN - 1] = 1.0;
+        *x = State::zeros();
+        return (0.0, true, truncated);
+    }
+    info.copy_from_slice(&row);
     observe(ctx, inst, x, end.accel, end.jerk, demand, obs);
     (terms.iter().sum(), false, truncated)
 }

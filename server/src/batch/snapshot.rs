@@ -22,7 +22,7 @@ use crate::params::{DrivelineParams, PARAM_SPECS};
 use crate::rigid::RigidDriveline;
 use crate::rng::Rng;
 use crate::spring::Region;
-use crate::tasks::{PedalTransition, Scenario, SpeedProfile, TipInScenario};
+use crate::tasks::{PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS, TipInScenario};
 
 const MAGIC: &[u8; 8] = b"DRVLSNAP";
 const VERSION: u32 = 1;
@@ -204,10 +204,12 @@ impl BatchEnv {
             store_state(&mut state, i, &r.state("plant state")?);
         }
         let mut last_obs = Vec::with_capacity(self.n * d);
-        for _ in 0..self.n * d {
+        for k in 0..self.n * d {
             let v = f32::from_bits(r.u32()?);
-            if !v.is_finite() {
-                return Err(invalid(format!("observation is {v}")));
+            // Inside the observation space, as every observation the engine writes.
+            let c = &self.channels[k % d];
+            if !(v >= c.low as f32 && v <= c.high as f32) {
+                return Err(invalid(format!("observation {} = {v} is outside [{}, {}]", c.name, c.low, c.high)));
             }
             last_obs.push(v);
         }
@@ -223,6 +225,14 @@ impl BatchEnv {
         self.started = started;
         Ok(())
     }
+}
+
+/// Within the engine's torque limits (with a rounding margin: lagged torques are convex
+/// combinations of clipped ones).
+fn in_torque_range(te: f64) -> bool {
+    let (lo, hi) = TORQUE_LIMITS;
+    let margin = 1e-9 * (hi - lo);
+    te >= lo - margin && te <= hi + margin
 }
 
 fn write_instance(w: &mut Writer, inst: &Instance) {
@@ -292,9 +302,7 @@ fn read_instance(r: &mut Reader<'_>, env: &BatchEnv, old: &Instance, started: bo
                 *x = r.f64(name)?;
             }
             let s = TipInScenario { t0: v[0], t1: v[1], onset: v[2], zeta: v[3], omega_n: v[4] };
-            if !(s.zeta > 0.0 && s.omega_n > 0.0) {
-                return Err(invalid("pedal filter zeta and omega_n must be positive"));
-            }
+            s.check().map_err(|why| invalid(format!("pedal scenario: {why}")))?;
             (Scenario::TipIn(s), PedalTransition::new(&s, 0.5 * env.h))
         }
         1 => {
@@ -303,22 +311,31 @@ fn read_instance(r: &mut Reader<'_>, env: &BatchEnv, old: &Instance, started: bo
             for _ in 0..k {
                 points.push((r.f64("speed time")?, r.f64("speed")?));
             }
-            if points.first().is_none_or(|p| p.0 != 0.0) || points.windows(2).any(|w| w[1].0 <= w[0].0) {
-                return Err(invalid("speed profile times must start at 0 and increase"));
-            }
-            (Scenario::Speed(SpeedProfile { points }), old.pedal)
+            let p = SpeedProfile { points };
+            p.check().map_err(|why| invalid(format!("speed profile: {why}")))?;
+            (Scenario::Speed(p), old.pedal)
         }
         tag => return Err(invalid(format!("unknown scenario tag {tag}"))),
     };
     let t = r.f64("episode time")?;
     let steps = r.u32()?;
+    if steps as usize > env.cfg.episode_steps() {
+        return Err(invalid(format!("{steps} steps into an episode of {}", env.cfg.episode_steps())));
+    }
     let ended = r.bool("ended")?;
     let (w_rigid, prev_cmd, te) = (r.f64("rigid speed")?, r.f64("previous command")?, r.f64("engine torque")?);
+    // Commands and engine torques lie in the torque range (they are clipped into it).
+    if !in_torque_range(prev_cmd) || !in_torque_range(te) {
+        return Err(invalid(format!("torques {prev_cmd}, {te} N*m outside the engine's range")));
+    }
     let k = r.len(8)?;
     if k != env.cfg.delay_steps {
         return Err(invalid(format!("delay line of {k} steps, this batch has {}", env.cfg.delay_steps)));
     }
     let delay = (0..k).map(|_| r.f64("delayed command")).collect::<Result<Vec<_>, _>>()?;
+    if let Some(v) = delay.iter().find(|v| !in_torque_range(**v)) {
+        return Err(invalid(format!("delayed command {v} N*m outside the engine's range")));
+    }
     let head = r.u32()? as usize;
     if head >= k.max(1) {
         return Err(invalid(format!("delay-line head {head} outside the line of {k}")));

@@ -18,7 +18,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use self::convert::{config_to_json, double_tensor, input_from_proto, spec_to_proto, tensor};
 pub use self::registry::Registry;
-pub use self::server::{ServeOptions, serve, serve_on, shutdown_signal};
+pub use self::server::{ServeOptions, TlsIdentity, serve, serve_on, shutdown_signal};
 use self::status::{config_status, env_status, sim_status};
 use crate::batch::{INFO_LEN, StepBuffers};
 use crate::proto as pb;

@@ -139,7 +139,10 @@ impl Registry {
 
     /// Frees the batch called `id`.
     pub fn close(&self, id: &str) -> Result<(), Status> {
-        self.map().remove(id).map(|_| ()).ok_or_else(|| Status::not_found(format!("batch_id {id:?}: no such batch")))
+        let entry =
+            self.map().remove(id).ok_or_else(|| Status::not_found(format!("batch_id {id:?}: no such batch")))?;
+        release(entry);
+        Ok(())
     }
 
     /// Every batch, sorted by id.
@@ -151,9 +154,36 @@ impl Registry {
 
     /// Frees batches idle for longer than the timeout and not in use; returns how many.
     pub fn expire(&self) -> usize {
-        let mut map = self.map();
-        let before = map.len();
-        map.retain(|_, e| e.idle() < self.idle_timeout || e.env.try_lock().is_err());
-        before - map.len()
+        let mut expired = Vec::new();
+        {
+            let mut map = self.map();
+            map.retain(|_, e| {
+                let keep = e.idle() < self.idle_timeout || e.env.try_lock().is_err();
+                if !keep {
+                    expired.push(e.clone());
+                }
+                keep
+            });
+        }
+        let n = expired.len();
+        expired.into_iter().for_each(release);
+        n
     }
+}
+
+/// Drops a removed batch (outside the registry lock) and returns the freed memory to the OS: a
+/// batch's many per-instance allocations are spread over the allocator's per-thread arenas,
+/// which glibc otherwise keeps, so the server's memory would ratchet up batch after batch.
+fn release(entry: Arc<Entry>) {
+    let last = Arc::strong_count(&entry) == 1;
+    drop(entry);
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    if last {
+        // SAFETY: malloc_trim only walks the allocator's own free lists.
+        unsafe {
+            libc::malloc_trim(0);
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    let _ = last;
 }

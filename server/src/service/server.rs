@@ -27,6 +27,22 @@ pub struct ServeOptions {
     /// With a token, every `DrivelineEnv` call must carry `authorization: Bearer TOKEN`
     /// (`UNAUTHENTICATED` otherwise); health checking and reflection stay open.
     pub auth_token: Option<String>,
+    /// TLS (rustls): the server's PEM certificate chain and private key.
+    pub tls: Option<TlsIdentity>,
+}
+
+/// A server certificate chain and its key, PEM encoded (`--tls-cert`, `--tls-key`).
+#[derive(Clone)]
+pub struct TlsIdentity {
+    pub cert_pem: Vec<u8>,
+    pub key_pem: Vec<u8>,
+}
+
+impl std::fmt::Debug for TlsIdentity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Never print the key.
+        f.debug_struct("TlsIdentity").field("cert_pem", &format!("{} bytes", self.cert_pem.len())).finish()
+    }
 }
 
 impl Default for ServeOptions {
@@ -38,6 +54,7 @@ impl Default for ServeOptions {
             threads: std::thread::available_parallelism().map_or(1, |p| p.get()),
             max_message_bytes: 64 << 20,
             auth_token: None,
+            tls: None,
         }
     }
 }
@@ -92,9 +109,7 @@ pub async fn serve_on(
         .max_decoding_message_size(opts.max_message_bytes)
         .max_encoding_message_size(opts.max_message_bytes);
     let svc = tonic::service::interceptor::InterceptedService::new(svc, BearerAuth::new(opts.auth_token.clone()));
-    println!("driveline serve: listening on {local}");
-    use std::io::Write;
-    let _ = std::io::stdout().flush();
+
     // Disable Nagle on every accepted connection: small lock-step messages must not wait for
     // the peer's delayed ACK (40 ms on Linux).
     let incoming = TcpListenerStream::new(listener).map(|conn| {
@@ -103,7 +118,18 @@ pub async fn serve_on(
         }
         conn
     });
-    let result = tonic::transport::Server::builder()
+    let mut builder =
+        tonic::transport::Server::builder().layer(tower::util::MapResponseLayer::new(too_large_is_resource_exhausted));
+    if let Some(id) = &opts.tls {
+        let identity = tonic::transport::Identity::from_pem(&id.cert_pem, &id.key_pem);
+        builder = builder
+            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
+            .map_err(|e| format!("TLS certificate or key: {e}"))?;
+    }
+    println!("driveline serve: listening on {local}{}", if opts.tls.is_some() { " (TLS)" } else { "" });
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    let result = builder
         .add_service(health)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
@@ -113,6 +139,21 @@ pub async fn serve_on(
     reaper.abort();
     result?;
     Ok(())
+}
+
+/// tonic answers a message above the size limit with `OUT_OF_RANGE`; gRPC's convention (and
+/// this service's contract) is `RESOURCE_EXHAUSTED`, like every other limit here.
+fn too_large_is_resource_exhausted(mut resp: http::Response<tonic::body::Body>) -> http::Response<tonic::body::Body> {
+    let h = resp.headers_mut();
+    let out_of_range = h.get("grpc-status").is_some_and(|v| v.as_bytes() == b"11");
+    let too_large = h
+        .get("grpc-message")
+        .and_then(|m| m.to_str().ok())
+        .is_some_and(|m| m.contains("length too large") || m.contains("length%20too%20large"));
+    if out_of_range && too_large {
+        h.insert("grpc-status", http::HeaderValue::from_static("8"));
+    }
+    resp
 }
 
 /// The bearer-token check of `--auth-token-file` (a pass-through without a token).

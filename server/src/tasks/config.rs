@@ -309,8 +309,8 @@ impl TaskConfig {
                 for (name, w) in m {
                     let w = w
                         .as_f64()
-                        .filter(|w| w.is_finite() && *w >= 0.0)
-                        .ok_or_else(|| invalid(key, format!("{name}: weight must be a finite number >= 0")))?;
+                        .filter(|w| (0.0..=1e6).contains(w))
+                        .ok_or_else(|| invalid(key, format!("{name}: weight must be a number in [0, 1e6]")))?;
                     match name.as_str() {
                         "track" => self.reward_weights.track = w,
                         "jerk" => self.reward_weights.jerk = w,
@@ -431,9 +431,7 @@ fn scenario_from_json(family: Family, v: &Value) -> Result<Scenario, ConfigError
                 zeta: get("zeta")?,
                 omega_n: get("omega_n")?,
             };
-            if s.onset < 0.0 || s.zeta <= 0.0 || s.omega_n <= 0.0 {
-                return Err(invalid(key, "onset must be >= 0 s, zeta and omega_n > 0"));
-            }
+            s.check().map_err(|why| invalid(key, why))?;
             Ok(Scenario::TipIn(s))
         }
         Family::SpeedTracking => {
@@ -452,13 +450,9 @@ fn scenario_from_json(family: Family, v: &Value) -> Result<Scenario, ConfigError
                     .ok_or_else(|| invalid(key, format!("point {r}: expected [t, v] finite")))?;
                 points.push((t, v));
             }
-            if points.first().is_none_or(|p| p.0 != 0.0) || points.windows(2).any(|w| w[1].0 <= w[0].0) {
-                return Err(invalid(key, "points must start at t = 0 with strictly increasing times"));
-            }
-            if points.len() > 100_000 {
-                return Err(invalid(key, "at most 100000 points"));
-            }
-            Ok(Scenario::Speed(SpeedProfile { points }))
+            let p = SpeedProfile { points };
+            p.check().map_err(|why| invalid(key, why))?;
+            Ok(Scenario::Speed(p))
         }
     }
 }

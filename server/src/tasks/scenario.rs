@@ -6,6 +6,7 @@ use nalgebra::Matrix2;
 use crate::input::{second_order_step, second_order_step_state};
 use crate::rigid::RigidDriveline;
 use crate::rng::Rng;
+use crate::tasks::TORQUE_LIMITS;
 
 /// A TipIn episode: steady state at `t0`, then at `onset` the demand moves to `t1` through the
 /// pedal filter `ωn²/(s² + 2ζωn s + ωn²)`.
@@ -34,6 +35,23 @@ impl TipInScenario {
         let fast = rng.uniform() < 1.0 / 3.0;
         let omega_n = if fast { rng.range(3.3832, 20.0) } else { rng.range(2.6667, 3.3832) };
         Self { t0, t1, onset, zeta, omega_n }
+    }
+
+    /// The rule for a scenario from outside (a configuration, a snapshot): torques within the
+    /// engine's limits, a pedal filter between a slow and a practically instantaneous one
+    /// (beyond these its transition matrix takes unbounded work), an onset within a day.
+    pub fn check(&self) -> Result<(), String> {
+        let (lo, hi) = TORQUE_LIMITS;
+        if [self.t0, self.t1].iter().any(|t| !(lo..=hi).contains(t)) {
+            return Err(format!("t0 and t1 must be engine torques in [{lo}, {hi}] N*m"));
+        }
+        if !(0.0..=86_400.0).contains(&self.onset) {
+            return Err("onset must be in [0, 86400] s".into());
+        }
+        if !(self.zeta > 0.0 && self.zeta <= 100.0 && self.omega_n > 0.0 && self.omega_n <= 1000.0) {
+            return Err("zeta must be in (0, 100] and omega_n in (0, 1000] rad/s".into());
+        }
+        Ok(())
     }
 
     /// The driver's torque demand [N·m] at episode time `t` [s].
@@ -157,6 +175,22 @@ impl SpeedProfile {
             points.push((t, v));
         }
         Self { points }
+    }
+
+    /// The rule for a profile from outside (a configuration, a snapshot): at most 100 000
+    /// points, the first at t = 0, strictly increasing times, speeds within ±100 m/s.
+    pub fn check(&self) -> Result<(), String> {
+        let p = &self.points;
+        if p.len() > 100_000 {
+            return Err("at most 100000 points".into());
+        }
+        if p.iter().any(|&(t, v)| !t.is_finite() || !(-100.0..=100.0).contains(&v)) {
+            return Err("times must be finite and speeds in [-100, 100] m/s".into());
+        }
+        if p.first().is_none_or(|p| p.0 != 0.0) || p.windows(2).any(|w| w[1].0 <= w[0].0) {
+            return Err("points must start at t = 0 with strictly increasing times".into());
+        }
+        Ok(())
     }
 
     /// Reference speed [m/s] at time `t`.

@@ -74,6 +74,13 @@ struct ServeArgs {
     /// content (surrounding whitespace ignored); clients send it from `DRIVELINE_AUTH_TOKEN`.
     #[arg(long, value_name = "FILE")]
     auth_token_file: Option<PathBuf>,
+    /// Serve over TLS with this PEM certificate chain (with --tls-key); clients connect with
+    /// `grpcs://HOST:PORT` (Python: DRIVELINE_TLS_CA names the CA file for a private CA).
+    #[arg(long, value_name = "FILE.pem", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The PEM private key of --tls-cert.
+    #[arg(long, value_name = "FILE.pem", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -375,6 +382,22 @@ fn serve_cmd(a: &ServeArgs) -> Result<(), String> {
             Some(token.to_owned())
         }
     };
+    let read = |flag: &str, path: &PathBuf| {
+        std::fs::read(path).map_err(|e| format!("{flag} {}: {e}", path.display())).and_then(|b| {
+            if String::from_utf8_lossy(&b).contains("-----BEGIN") {
+                Ok(b)
+            } else {
+                Err(format!("{flag} {}: not a PEM file", path.display()))
+            }
+        })
+    };
+    let tls = match (&a.tls_cert, &a.tls_key) {
+        (Some(cert), Some(key)) => Some(driveline::service::TlsIdentity {
+            cert_pem: read("--tls-cert", cert)?,
+            key_pem: read("--tls-key", key)?,
+        }),
+        _ => None,
+    };
     let defaults = driveline::service::ServeOptions::default();
     let opts = driveline::service::ServeOptions {
         listen: a.listen,
@@ -383,6 +406,7 @@ fn serve_cmd(a: &ServeArgs) -> Result<(), String> {
         threads: a.threads.unwrap_or(defaults.threads),
         max_message_bytes: a.max_message_mib << 20,
         auth_token,
+        tls,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -1,0 +1,238 @@
+"""Faults and security against real `driveline serve` processes: TLS, deadlines, a client killed
+mid-stream, SIGTERM draining an in-flight call, and server memory returning to its baseline."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import grpc
+import numpy as np
+import pytest
+
+from driveline_env import DrivelineVectorEnv
+from driveline_env._proto import driveline_pb2 as pb
+from driveline_env._proto import driveline_pb2_grpc as pb_grpc
+
+ROOT = Path(__file__).resolve().parents[1]
+TLS = ROOT / "tests" / "data" / "tls"
+
+
+class Server:
+    """A `driveline serve` process on 127.0.0.1 and a free port."""
+
+    def __init__(self, binary: Path, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [str(binary), "serve", "--listen", "127.0.0.1:0", *args], stdout=subprocess.PIPE, text=True
+        )
+        line = self.proc.stdout.readline()
+        assert "listening on" in line, line
+        self.address = line.split("listening on ")[1].split()[0]
+        self.port = self.address.rsplit(":", 1)[1]
+        self.channel = grpc.insecure_channel(self.address, options=[("grpc.max_receive_message_length", 256 << 20)])
+        self.stub = pb_grpc.DrivelineEnvStub(self.channel)
+
+    def rss_mib(self) -> float:
+        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+        raise AssertionError("no VmRSS")
+
+    def stop(self) -> int:
+        self.channel.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        return self.proc.wait(timeout=30)
+
+
+@pytest.fixture
+def make_server(driveline_bin: Path) -> Iterator:
+    started: list[Server] = []
+
+    def make(*args: str) -> Server:
+        s = Server(driveline_bin, *args)
+        started.append(s)
+        return s
+
+    yield make
+    for s in started:
+        if s.proc.poll() is None:
+            s.proc.kill()
+            s.proc.wait()
+
+
+def steps(env: DrivelineVectorEnv, n: int) -> list[np.ndarray]:
+    env.reset(seed=5)
+    out = []
+    for k in range(n):
+        obs, rew, *_ = env.step(np.full((env.num_envs, 1), np.sin(k), dtype=np.float32))
+        out += [obs, rew]
+    return out
+
+
+def test_tls_server_serves_grpcs_clients(make_server, monkeypatch: pytest.MonkeyPatch) -> None:
+    server = make_server("--tls-cert", str(TLS / "server.crt"), "--tls-key", str(TLS / "server.key"))
+    monkeypatch.setenv("DRIVELINE_TLS_CA", str(TLS / "server.crt"))
+    remote = DrivelineVectorEnv("TipIn-v0", 3, backend=f"grpcs://localhost:{server.port}")
+    local = DrivelineVectorEnv("TipIn-v0", 3)
+    for a, b in zip(steps(remote, 10), steps(local, 10), strict=True):
+        np.testing.assert_array_equal(a, b)
+    remote.close()
+    # Without the CA the handshake fails; a plaintext client is not served either.
+    monkeypatch.delenv("DRIVELINE_TLS_CA")
+    with pytest.raises(ConnectionError):
+        DrivelineVectorEnv("TipIn-v0", 1, backend=f"grpcs://localhost:{server.port}")
+    with pytest.raises(ConnectionError):
+        DrivelineVectorEnv("TipIn-v0", 1, backend=f"grpc://127.0.0.1:{server.port}")
+
+
+def test_bad_tls_files_stop_the_server_at_start(driveline_bin: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.pem"
+    bad.write_text("-----BEGIN CERTIFICATE-----\nnot base64\n-----END CERTIFICATE-----\n")
+    for args, message in [
+        (["--tls-cert", str(TLS / "server.crt")], "--tls-key"),
+        (["--tls-cert", str(tmp_path / "missing.pem"), "--tls-key", str(TLS / "server.key")], "missing.pem"),
+        (["--tls-cert", str(bad), "--tls-key", str(TLS / "server.key")], "TLS"),
+    ]:
+        done = subprocess.run(
+            [str(driveline_bin), "serve", "--listen", "127.0.0.1:0", *args], capture_output=True, text=True, timeout=30
+        )
+        assert done.returncode != 0, args
+        assert message in done.stderr, done.stderr
+
+
+def _slow_batch(stub: pb_grpc.DrivelineEnvStub, n: int) -> str:
+    # A 10 µs substep: 1000 integration substeps per control period, a slow step for its size.
+    cfg = pb.BatchConfig(substep=1e-5)
+    batch_id = stub.CreateBatch(pb.CreateBatchRequest(task="TipIn-v0", num_envs=n, seed=1, config=cfg)).batch_id
+    stub.Reset(pb.ResetRequest(batch_id=batch_id))
+    return batch_id
+
+
+def _step(batch_id: str, n: int) -> pb.StepRequest:
+    return pb.StepRequest(batch_id=batch_id, actions=pb.Tensor(shape=[n, 1], data=[0.1] * n))
+
+
+def test_deadlines_are_honoured_and_spare_the_batch(make_server) -> None:
+    server = make_server()
+    n = 40_000
+    batch_id = _slow_batch(server.stub, n)
+    t = time.perf_counter()
+    with pytest.raises(grpc.RpcError) as e:
+        server.stub.Step(_step(batch_id, n), timeout=0.005)
+    assert e.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+    assert time.perf_counter() - t < 0.5, "the deadline, not the step, decides when the call ends"
+    # The batch is still there and steps (a step whose deadline passed may or may not have
+    # been applied, as with any RPC: snapshot with get_state() to resume exactly).
+    r = server.stub.Step(_step(batch_id, n), timeout=120)
+    assert len(r.rewards) == n and np.all(np.isfinite(r.rewards))
+    # The Python backend maps the status onto ConnectionError.
+    from driveline_env.remote import _error
+
+    assert isinstance(_error(e.value), ConnectionError)
+
+
+_STREAMING_CLIENT = """
+import sys, numpy as np
+from driveline_env import DrivelineVectorEnv
+env = DrivelineVectorEnv("TipIn-v0", 64, backend="grpc://" + sys.argv[1])
+env.reset(seed=0)
+env.step(np.zeros((64, 1), dtype=np.float32))
+print("streaming", flush=True)
+while True:
+    env.step(np.zeros((64, 1), dtype=np.float32))
+"""
+
+
+def test_a_client_killed_mid_stream_leaves_nothing_after_the_idle_timeout(make_server) -> None:
+    server = make_server("--idle-timeout", "1")
+    client = subprocess.Popen(
+        [sys.executable, "-c", _STREAMING_CLIENT, server.address], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert client.stdout.readline().strip() == "streaming"
+        assert server.stub.ListBatches(pb.ListBatchesRequest()).total_envs == 64
+        client.kill()
+        client.wait()
+    finally:
+        if client.poll() is None:
+            client.kill()
+    deadline = time.monotonic() + 10
+    while server.stub.ListBatches(pb.ListBatchesRequest()).total_envs and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert server.stub.ListBatches(pb.ListBatchesRequest()).total_envs == 0
+    # And the server goes on serving.
+    env = DrivelineVectorEnv("TipIn-v0", 2, backend=f"grpc://{server.address}")
+    env.reset(seed=1)
+    env.step(np.zeros((2, 1), dtype=np.float32))
+    env.close()
+
+
+def test_sigterm_drains_an_in_flight_call(make_server) -> None:
+    server = make_server()
+    n = 40_000
+    batch_id = _slow_batch(server.stub, n)
+    result: dict = {}
+
+    def call() -> None:
+        try:
+            result["response"] = server.stub.Step(_step(batch_id, n), timeout=120)
+        except grpc.RpcError as e:  # pragma: no cover - the failure being tested for
+            result["error"] = e
+
+    worker = threading.Thread(target=call)
+    t0 = time.perf_counter()
+    worker.start()
+    time.sleep(0.3)
+    server.proc.send_signal(signal.SIGTERM)
+    worker.join(timeout=120)
+    took = time.perf_counter() - t0
+    assert "error" not in result, result.get("error")
+    assert len(result["response"].rewards) == n, "the in-flight step completed"
+    assert took > 0.3, f"the step ({took:.2f} s) was still running at SIGTERM"
+    assert server.proc.wait(timeout=30) == 0, "clean exit after draining"
+
+
+def test_server_memory_returns_to_its_baseline(make_server) -> None:
+    server = make_server()
+    n = 50_000
+
+    def round_trip() -> None:
+        ids = [
+            server.stub.CreateBatch(pb.CreateBatchRequest(task=task, num_envs=n, seed=k)).batch_id
+            for k, task in enumerate(["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0"])
+        ]
+        for batch_id in ids:
+            server.stub.Reset(pb.ResetRequest(batch_id=batch_id))
+            server.stub.Step(_step(batch_id, n))
+        for batch_id in ids:
+            server.stub.CloseBatch(pb.CloseBatchRequest(batch_id=batch_id))
+
+    round_trip()  # the allocator's and the runtime's one-time growth
+    baseline = server.rss_mib()
+    peaks = []
+    for _ in range(3):
+        round_trip()
+        peaks.append(server.rss_mib())
+    after = server.rss_mib()
+    assert server.stub.ListBatches(pb.ListBatchesRequest()).total_envs == 0
+    assert after <= baseline + 48, f"RSS {after:.0f} MiB after closing, baseline {baseline:.0f} MiB"
+    assert max(peaks) <= baseline + 48, f"RSS grows round after round: {peaks} (baseline {baseline:.0f})"
+    print(f"server RSS: baseline {baseline:.0f} MiB, after 3 rounds of 3 × {n} instances {after:.0f} MiB")
+
+
+def test_stopped_tls_server_gives_connection_error(make_server, monkeypatch: pytest.MonkeyPatch) -> None:
+    server = make_server("--tls-cert", str(TLS / "server.crt"), "--tls-key", str(TLS / "server.key"))
+    monkeypatch.setenv("DRIVELINE_TLS_CA", str(TLS / "server.crt"))
+    env = DrivelineVectorEnv("TipIn-v0", 2, backend=f"grpcs://localhost:{server.port}")
+    env.reset(seed=0)
+    assert server.stop() == 0
+    with pytest.raises(ConnectionError):
+        env.step(np.zeros((2, 1), dtype=np.float32))
+    os.environ.pop("DRIVELINE_TLS_CA", None)
