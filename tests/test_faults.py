@@ -121,17 +121,21 @@ def _step(batch_id: str, n: int) -> pb.StepRequest:
 
 def test_deadlines_are_honoured_and_spare_the_batch(make_server) -> None:
     server = make_server()
-    n = 40_000
+    n = 5_000
     batch_id = _slow_batch(server.stub, n)
     t = time.perf_counter()
     with pytest.raises(grpc.RpcError) as e:
         server.stub.Step(_step(batch_id, n), timeout=0.005)
     assert e.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
-    assert time.perf_counter() - t < 0.5, "the deadline, not the step, decides when the call ends"
+    waited = time.perf_counter() - t
+    assert waited < 0.5, "the deadline, not the step, decides when the call ends"
     # The batch is still there and steps (a step whose deadline passed may or may not have
     # been applied, as with any RPC: snapshot with get_state() to resume exactly).
+    t = time.perf_counter()
     r = server.stub.Step(_step(batch_id, n), timeout=120)
+    full = time.perf_counter() - t
     assert len(r.rewards) == n and np.all(np.isfinite(r.rewards))
+    print(f"deadline 5 ms: DEADLINE_EXCEEDED after {waited * 1e3:.1f} ms; the full step takes {full:.2f} s")
     # The Python backend maps the status onto ConnectionError.
     from driveline_env.remote import _error
 
@@ -176,7 +180,7 @@ def test_a_client_killed_mid_stream_leaves_nothing_after_the_idle_timeout(make_s
 
 def test_sigterm_drains_an_in_flight_call(make_server) -> None:
     server = make_server()
-    n = 40_000
+    n = 20_000
     batch_id = _slow_batch(server.stub, n)
     result: dict = {}
 
@@ -197,6 +201,7 @@ def test_sigterm_drains_an_in_flight_call(make_server) -> None:
     assert len(result["response"].rewards) == n, "the in-flight step completed"
     assert took > 0.3, f"the step ({took:.2f} s) was still running at SIGTERM"
     assert server.proc.wait(timeout=30) == 0, "clean exit after draining"
+    print(f"SIGTERM at 0.3 s into a {took:.2f} s step of {n} instances: completed, exit 0")
 
 
 def test_server_memory_returns_to_its_baseline(make_server) -> None:

@@ -2,7 +2,7 @@
 per task, with and without the compensator, scored on ride quality and tracking.
 
 ``python -m driveline_agents.benchmark [--tasks ...] [--controllers ...] [--episodes N]
-[--backend grpc://...] [--out results]`` writes ``benchmark.md`` (tables, best per column in
+[--backend grpc://...] [--ray [ADDRESS]] [--out results]`` writes ``benchmark.md`` (tables, best per column in
 bold), ``benchmark.csv``, ``benchmark.json`` and PNGs (tip-in responses of every controller on one
 axis; jerk vs tracking trade-off). Suite per task: ``episodes`` random scenarios (seeds 0, 1, ...)
 plus named cases (TipIn: the paper's 50/100/400 N·m step tip-ins from rest, a tip-out and a
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import warnings
 from collections.abc import Callable
@@ -170,64 +171,94 @@ def controllers(
     return out
 
 
-def run(
-    tasks: list[str],
-    names: list[str] | None,
-    episodes: int,
-    backend: str | None,
-    progress: bool = True,
-) -> list[dict[str, Any]]:
-    """Every (controller, task, compensator) cell: metrics mean and std over the suite."""
-    from tqdm import tqdm
-
+def cells(tasks: list[str], names: list[str] | None) -> list[tuple[str, str, bool]]:
+    """The (controller, task, compensator) cells of a run, in table order."""
     table = controllers()
     if names:
         unknown = [n for n in names if n not in table]
         if unknown:
             raise SystemExit(f"unknown controllers {unknown}; known: {', '.join(table)}")
         table = {n: table[n] for n in names}
-    cells = [
+    return [
         (name, task, comp)
         for task in tasks
         for name, (_, bound, fam) in table.items()
         for comp in (False, True)
         if (bound is None or bound == comp) and (fam is None or fam == family(task))
     ]
-    results = []
+
+
+@functools.lru_cache(maxsize=4)
+def _table(designs: str, models: str) -> dict[str, tuple[Callable, bool | None, str | None]]:
+    # Loaded once per process (a Ray worker runs many cells).
+    return controllers(designs, models)
+
+
+def run_cell(
+    name: str,
+    task: str,
+    comp: bool,
+    episodes: int,
+    backend: str | None,
+    designs: str = "agents/designs",
+    models: str = "agents/models",
+) -> dict[str, Any]:
+    """One cell: metrics mean and std over the suite (a pure function of its arguments: every
+    episode is seeded, so any process, local or on a Ray worker, gives the same numbers)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        for name, task, comp in tqdm(cells, desc="benchmark", disable=not progress):
-            make = table[name][0]
-            fam = family(task)
-            opts: dict[str, Any] = {"compensator": comp, "backend": backend}
-            eps = run_batch(make, task, episodes, 0, **opts)
-            named = []
-            for case, scenario in NAMED[fam].items():
-                named += [(case, e) for e in run_batch(make, task, 1, 0, scenario=scenario, **opts)]
-            period = 0.01
-            rows = [score(e, fam, period) for e in eps] + [score(e, fam, period) for _, e in named]
-            mean = {
-                m: float(np.nanmean([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
-                for m in METRICS
-            }
-            std = {
-                m: float(np.nanstd([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
-                for m in METRICS
-            }
-            results.append(
-                {
-                    "controller": name,
-                    "task": task,
-                    "compensator": comp,
-                    "scenarios": len(rows),
-                    "mean": mean,
-                    "std": std,
-                    "named": {case: score(e, fam, period) for case, e in named},
-                    # The trace the response plot shows (left out of the JSON).
-                    "_trace": next(((e.t, e.accel, e.reference) for c, e in named if c == PLOT_CASE[fam]), None),
-                }
-            )
-    return results
+        make = _table(designs, models)[name][0]
+        fam = family(task)
+        opts: dict[str, Any] = {"compensator": comp, "backend": backend}
+        eps = run_batch(make, task, episodes, 0, **opts)
+        named = []
+        for case, scenario in NAMED[fam].items():
+            named += [(case, e) for e in run_batch(make, task, 1, 0, scenario=scenario, **opts)]
+    period = 0.01
+    rows = [score(e, fam, period) for e in eps] + [score(e, fam, period) for _, e in named]
+    mean = {
+        m: float(np.nanmean([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
+        for m in METRICS
+    }
+    std = {
+        m: float(np.nanstd([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
+        for m in METRICS
+    }
+    trace = next(((e.t, e.accel, e.reference) for c, e in named if c == PLOT_CASE[fam]), None)
+    return {
+        "controller": name,
+        "task": task,
+        "compensator": comp,
+        "scenarios": len(rows),
+        "mean": mean,
+        "std": std,
+        "named": {case: score(e, fam, period) for case, e in named},
+        # The trace the response plot shows (left out of the JSON).
+        "_trace": None if trace is None else tuple(np.asarray(x) for x in trace),
+    }
+
+
+def run(
+    tasks: list[str],
+    names: list[str] | None,
+    episodes: int,
+    backend: str | None,
+    progress: bool = True,
+    ray_address: str | None = None,
+) -> list[dict[str, Any]]:
+    """Every (controller, task, compensator) cell, serially or (``ray_address``) as Ray tasks:
+    ``"local"`` starts a Ray cluster on this machine, anything else is a cluster address."""
+    from tqdm import tqdm
+
+    todo = cells(tasks, names)
+    # Absolute paths: Ray workers need not share the driver's working directory.
+    where = (str(Path("agents/designs").resolve()), str(Path("agents/models").resolve()))
+    args = [(*c, episodes, backend, *where) for c in todo]
+    if ray_address is None:
+        return [run_cell(*a) for a in tqdm(args, desc="benchmark", disable=not progress)]
+    from driveline_agents.ray_utils import ray_map
+
+    return ray_map(run_cell, args, ray_address, desc="benchmark", progress=progress)
 
 
 def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:
@@ -326,8 +357,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backend", default=None)
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run the cells as Ray tasks: on a local Ray cluster started for the run, or on the cluster at "
+        "ADDRESS (e.g. ray://head:10001 or auto); extra [ray]",
+    )
     a = ap.parse_args(argv)
-    results = run(a.tasks, a.controllers, a.episodes, a.backend, progress=not a.no_progress)
+    results = run(a.tasks, a.controllers, a.episodes, a.backend, progress=not a.no_progress, ray_address=a.ray)
     write(results, a.out)
     pngs = plot(results, a.out)
     print(f"wrote {a.out}/benchmark.md, .csv, .json and {len(pngs)} PNGs")

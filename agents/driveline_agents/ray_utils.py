@@ -1,0 +1,55 @@
+"""Running independent pieces of work as Ray tasks (extra ``[ray]``): the benchmark's cells today.
+
+``address="local"`` starts a Ray cluster on this machine for the run (and stops it afterwards);
+any other value is passed to ``ray.init`` (``auto`` for the cluster this machine belongs to,
+``ray://HEAD:10001`` for a remote one through Ray Client). Results come back in submission
+order, so a Ray run's output equals the serial run's for the same seeds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+
+def _ray() -> Any:
+    try:
+        import ray
+    except ImportError:  # pragma: no cover - depends on the installed extras
+        raise SystemExit('--ray needs Ray: pip install "driveline_agents[ray]"') from None
+    return ray
+
+
+def ray_map(
+    fn: Callable[..., Any],
+    args: Sequence[tuple[Any, ...]],
+    address: str,
+    *,
+    desc: str = "ray",
+    progress: bool = True,
+    num_cpus: float = 1.0,
+) -> list[Any]:
+    """``[fn(*a) for a in args]``, each call a Ray task of ``num_cpus`` CPUs."""
+    from tqdm import tqdm
+
+    ray = _ray()
+    started = not ray.is_initialized()
+    if started:
+        ray.init(
+            address=None if address == "local" else address,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+        )
+    try:
+        task = ray.remote(num_cpus=num_cpus)(fn)
+        refs = [task.remote(*a) for a in args]
+        pending = list(refs)
+        with tqdm(total=len(refs), desc=f"{desc} (ray)", disable=not progress) as bar:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                bar.update(len(done))
+        return ray.get(refs)
+    finally:
+        if started:
+            ray.shutdown()
