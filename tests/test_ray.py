@@ -28,3 +28,24 @@ def test_ray_benchmark_equals_the_serial_one(tmp_path: Path) -> None:
     benchmark.write(serial, tmp_path / "serial")
     benchmark.write(parallel, tmp_path / "ray")
     assert (tmp_path / "serial" / "benchmark.md").read_text() == (tmp_path / "ray" / "benchmark.md").read_text()
+
+
+def test_one_rllib_ppo_iteration_on_the_rust_batch() -> None:
+    pytest.importorskip("ray.rllib", reason="the [rllib] extra is not installed")
+    from driveline_agents import rllib
+
+    # One EnvRunner stepping one batch of 8 instances through the vector entry point; episodes of
+    # 0.2 s (20 steps, from env_config) so that every instance ends one within the 32 it samples.
+    cfg = rllib.ppo_config(
+        "TipIn-v0",
+        env_runners=1,
+        envs_per_runner=8,
+        rollout_fragment_length=32,
+        minibatch_size=128,
+        num_epochs=1,
+        episode_seconds=0.2,
+    )
+    rows = rllib.train(cfg, iterations=1, log=False)
+    assert len(rows) == 1
+    assert rows[0]["env_steps"] >= 256
+    assert rows[0]["episode_return_mean"] < 0  # episodes completed, rewards are penalties

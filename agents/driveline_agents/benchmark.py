@@ -245,6 +245,7 @@ def run(
     backend: str | None,
     progress: bool = True,
     ray_address: str | None = None,
+    ray_workers: int | None = None,
 ) -> list[dict[str, Any]]:
     """Every (controller, task, compensator) cell, serially or (``ray_address``) as Ray tasks:
     ``"local"`` starts a Ray cluster on this machine, anything else is a cluster address."""
@@ -258,7 +259,7 @@ def run(
         return [run_cell(*a) for a in tqdm(args, desc="benchmark", disable=not progress)]
     from driveline_agents.ray_utils import ray_map
 
-    return ray_map(run_cell, args, ray_address, desc="benchmark", progress=progress)
+    return ray_map(run_cell, args, ray_address, desc="benchmark", progress=progress, workers=ray_workers)
 
 
 def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:

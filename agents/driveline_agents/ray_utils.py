@@ -28,8 +28,10 @@ def ray_map(
     desc: str = "ray",
     progress: bool = True,
     num_cpus: float = 1.0,
+    workers: int | None = None,
 ) -> list[Any]:
-    """``[fn(*a) for a in args]``, each call a Ray task of ``num_cpus`` CPUs."""
+    """``[fn(*a) for a in args]``, each call a Ray task of ``num_cpus`` CPUs; a local cluster
+    gets ``workers`` CPUs (default: all cores), i.e. that many tasks at a time."""
     from tqdm import tqdm
 
     ray = _ray()
@@ -37,6 +39,7 @@ def ray_map(
     if started:
         ray.init(
             address=None if address == "local" else address,
+            num_cpus=workers if address == "local" else None,
             include_dashboard=False,
             log_to_driver=False,
             configure_logging=False,
