@@ -3,7 +3,6 @@ mid-stream, SIGTERM draining an in-flight call, and server memory returning to i
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -240,4 +239,3 @@ def test_stopped_tls_server_gives_connection_error(make_server, monkeypatch: pyt
     assert server.stop() == 0
     with pytest.raises(ConnectionError):
         env.step(np.zeros((2, 1), dtype=np.float32))
-    os.environ.pop("DRIVELINE_TLS_CA", None)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -54,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         "# Benchmark cells on Ray",
         "",
         f"`python -m driveline_agents.ray_scaling --episodes {a.episodes}` on {platform.machine()}, "
-        f"{__import__('os').cpu_count()} cores: tasks {', '.join(TASKS)}; controllers {', '.join(CONTROLLERS)}; "
+        f"{os.cpu_count()} cores: tasks {', '.join(TASKS)}; controllers {', '.join(CONTROLLERS)}; "
         "± compensator. Wall: from submitting the first cell to the last result (workers start and "
         "load the controllers inside it); the local cluster's start is apart.",
         "",

@@ -690,9 +690,8 @@ fn step_instance(
         inst.te,
         0.0,
     ];
-    let diverged = !x.iter().all(|v| v.is_finite())
-        || !row.iter().all(|v| v.is_finite())
-        || !terms.iter().sum::<f64>().is_finite();
+    let reward: f64 = terms.iter().sum();
+    let diverged = !x.iter().all(|v| v.is_finite()) || !row.iter().all(|v| v.is_finite()) || !reward.is_finite();
     if diverged {
         // Never hand non-finite values on: keep the last observation, flag it, end the episode.
         info.fill(0.0);
@@ -702,7 +701,7 @@ fn step_instance(
     }
     info.copy_from_slice(&row);
     observe(ctx, inst, x, end.accel, end.jerk, demand, obs);
-    (terms.iter().sum(), false, truncated)
+    (reward, false, truncated)
 }
 
 /// The `noop_model` step: only the episode clock moves (what is left is the framework's cost).

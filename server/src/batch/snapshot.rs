@@ -111,14 +111,15 @@ impl<'a> Reader<'a> {
         }
         Ok(n)
     }
+    /// A state vector of finite values.
     fn state(&mut self, what: &str) -> Result<State, EnvError> {
-        let mut x = State::zeros();
-        for v in x.iter_mut() {
-            *v = self.f64(what)?;
+        let x = self.memory()?;
+        match x.iter().find(|v| !v.is_finite()) {
+            Some(v) => Err(invalid(format!("{what} is {v}"))),
+            None => Ok(x),
         }
-        Ok(x)
     }
-    /// Any float: the compensator's memory is restored as it was, even after a divergence
+    /// Any floats: the compensator's memory is restored as it was, even after a divergence
     /// (it is never observed; a non-finite plant state ends the episode).
     fn memory(&mut self) -> Result<State, EnvError> {
         let mut x = State::zeros();

@@ -175,7 +175,11 @@ impl DrivelineEnv for DrivelineService {
         let entry = self.registry.get(&first.batch_id)?;
         // Bounded by what a snapshot of this batch can take: a client cannot make the server
         // buffer more.
-        let limit = entry.lock().max_snapshot_bytes();
+        let limit = {
+            // Off the async runtime: the lock waits for a step in progress.
+            let entry = entry.clone();
+            blocking(move || Ok(entry.lock().max_snapshot_bytes())).await?
+        };
         let mut data = Vec::new();
         let mut next = Some(first);
         while let Some(msg) = next {
