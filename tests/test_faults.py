@@ -125,7 +125,12 @@ def test_deadlines_are_honoured_and_spare_the_batch(make_server) -> None:
     t = time.perf_counter()
     with pytest.raises(grpc.RpcError) as e:
         server.stub.Step(_step(batch_id, n), timeout=0.005)
-    assert e.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+    # The client's timer gives DEADLINE_EXCEEDED; when the server's (tonic's grpc-timeout) fires
+    # first it answers CANCELLED "Timeout expired". Either way the call ends at the deadline.
+    code, details = e.value.code(), e.value.details() or ""
+    assert code == grpc.StatusCode.DEADLINE_EXCEEDED or (
+        code == grpc.StatusCode.CANCELLED and "Timeout expired" in details
+    ), (code, details)
     waited = time.perf_counter() - t
     assert waited < 0.5, "the deadline, not the step, decides when the call ends"
     # The batch is still there and steps (a step whose deadline passed may or may not have
