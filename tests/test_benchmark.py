@@ -43,6 +43,20 @@ def test_reduced_suite_end_to_end(tmp_path: Path, server: str) -> None:
     assert [r["mean"] for r in remote] == [r["mean"] for r in here]
 
 
+def test_seed_blocks_pool_into_the_one_block_suite() -> None:
+    # Two blocks of 3 scenarios (seeds 0-2 and 3-5) are the scenarios of one block of 6: each
+    # instance's episode does not depend on the batch it runs in, and the pooled statistics are
+    # taken over the same rows in the same order.
+    one = benchmark.run(["TipIn-v0"], ["PID"], episodes=6, backend=None, progress=False)
+    two = benchmark.run(["TipIn-v0"], ["PID"], episodes=3, backend=None, progress=False, seeds=2)
+    for a, b in zip(one, two, strict=True):
+        assert a["scenarios"] == b["scenarios"] == 6 + len(benchmark.NAMED["TipIn"])
+        assert json.dumps([a["mean"], a["std"], a["named"]]) == json.dumps([b["mean"], b["std"], b["named"]])
+        assert len(b["block_reward"]) == 2 and "block_reward" not in a
+    with pytest.raises(ValueError, match="seeds must be at least 1"):
+        benchmark.run(["TipIn-v0"], ["PID"], episodes=3, backend=None, progress=False, seeds=0)
+
+
 @pytest.mark.parametrize("card", CARDS, ids=[c.parent.name for c in CARDS])
 def test_committed_agents_reproduce_their_cards(card: Path) -> None:
     c = json.loads(card.read_text())

@@ -1,13 +1,13 @@
 """The controller benchmark: every controller (and committed agent) on a fixed, seeded scenario suite
 per task, with and without the compensator, scored on ride quality and tracking.
 
-``python -m driveline_agents.benchmark [--tasks ...] [--controllers ...] [--episodes N]
-[--backend grpc://...] [--ray [ADDRESS]] [--out results]`` writes ``benchmark.md`` (tables, best per column in
-bold), ``benchmark.csv``, ``benchmark.json`` and PNGs (tip-in responses of every controller on one
-axis; jerk vs tracking trade-off). Suite per task: ``episodes`` random scenarios (seeds 0, 1, ...)
-plus named cases (TipIn: the paper's 50/100/400 N·m step tip-ins from rest, a tip-out and a
-coast → drive lash crossing; SpeedTracking: a stop-and-go cycle), each run batched through one
-``DrivelineVectorEnv``.
+``python -m driveline_agents.benchmark [--tasks ...] [--controllers ...] [--episodes N] [--seeds N]
+[--backend grpc://...] [--ray [ADDRESS]] [--out results]`` writes ``benchmark.md`` (tables, best per
+column in bold), ``benchmark.csv``, ``benchmark.json`` and PNGs (tip-in responses of every
+controller on one axis; jerk vs tracking trade-off). Suite per task: ``seeds`` blocks of
+``episodes`` random scenarios (seeds 0, 1, ...) plus named cases (TipIn: the paper's 50/100/400
+N·m step tip-ins from rest, a tip-out and a coast → drive lash crossing; SpeedTracking: a
+stop-and-go cycle), each run batched through one ``DrivelineVectorEnv``.
 """
 
 from __future__ import annotations
@@ -199,43 +199,62 @@ def run_cell(
     task: str,
     comp: bool,
     episodes: int,
+    block: int,
     backend: str | None,
     designs: str = "agents/designs",
     models: str = "agents/models",
 ) -> dict[str, Any]:
-    """One cell: metrics mean and std over the suite (a pure function of its arguments: every
-    episode is seeded, so any process, local or on a Ray worker, gives the same numbers)."""
+    """One cell: seed block ``block`` of a (controller, task, compensator) suite, i.e. the random
+    scenarios seeded ``block * episodes`` … ``(block + 1) * episodes - 1``, plus the named cases
+    in block 0. A pure function of its arguments (every episode is seeded), so any process, local
+    or on a Ray worker, gives the same numbers; ``combine`` pools the blocks."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         make = _table(designs, models)[name][0]
         fam = family(task)
         opts: dict[str, Any] = {"compensator": comp, "backend": backend}
-        eps = run_batch(make, task, episodes, 0, **opts)
+        eps = run_batch(make, task, episodes, block * episodes, **opts)
         named = []
-        for case, scenario in NAMED[fam].items():
-            named += [(case, e) for e in run_batch(make, task, 1, 0, scenario=scenario, **opts)]
+        if block == 0:
+            for case, scenario in NAMED[fam].items():
+                named += [(case, e) for e in run_batch(make, task, 1, 0, scenario=scenario, **opts)]
     period = 0.01
-    rows = [score(e, fam, period) for e in eps] + [score(e, fam, period) for _, e in named]
-    mean = {
-        m: float(np.nanmean([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
-        for m in METRICS
-    }
-    std = {
-        m: float(np.nanstd([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
-        for m in METRICS
-    }
     trace = next(((e.t, e.accel, e.reference) for c, e in named if c == PLOT_CASE[fam]), None)
     return {
         "controller": name,
         "task": task,
         "compensator": comp,
-        "scenarios": len(rows),
-        "mean": mean,
-        "std": std,
+        "block": block,
+        "random": [score(e, fam, period) for e in eps],
         "named": {case: score(e, fam, period) for case, e in named},
-        # The trace the response plot shows (left out of the JSON).
         "_trace": None if trace is None else tuple(np.asarray(x) for x in trace),
     }
+
+
+def combine(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """One table row from a cell's seed blocks (in block order): metrics mean and std over all
+    their random scenarios and the named cases; with several blocks also the blocks' mean rewards
+    (their spread shows how much the suite's size matters)."""
+    first = parts[0]
+    rows = [r for p in parts for r in p["random"]] + list(first["named"].values())
+
+    def stat(f: Callable[[list[float]], float], m: str) -> float:
+        return float(f([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
+
+    out = {
+        "controller": first["controller"],
+        "task": first["task"],
+        "compensator": first["compensator"],
+        "scenarios": len(rows),
+        "mean": {m: stat(np.nanmean, m) for m in METRICS},
+        "std": {m: stat(np.nanstd, m) for m in METRICS},
+        "named": first["named"],
+        # The trace the response plot shows (left out of the JSON).
+        "_trace": first["_trace"],
+    }
+    if len(parts) > 1:
+        out["block_reward"] = [float(np.mean([r["reward"] for r in p["random"]])) for p in parts]
+    return out
 
 
 def run(
@@ -246,20 +265,26 @@ def run(
     progress: bool = True,
     ray_address: str | None = None,
     ray_workers: int | None = None,
+    seeds: int = 1,
 ) -> list[dict[str, Any]]:
-    """Every (controller, task, compensator) cell, serially or (``ray_address``) as Ray tasks:
-    ``"local"`` starts a Ray cluster on this machine, anything else is a cluster address."""
+    """Every (controller, task, compensator) cell over ``seeds`` seed blocks of ``episodes`` random
+    scenarios each, serially or (``ray_address``) with every (cell, block) a Ray task: ``"local"``
+    starts a Ray cluster on this machine, anything else is a cluster address."""
     from tqdm import tqdm
 
+    if seeds < 1 or episodes < 1:
+        raise ValueError(f"episodes and seeds must be at least 1, got {episodes} and {seeds}")
     todo = cells(tasks, names)
     # Absolute paths: Ray workers need not share the driver's working directory.
     where = (str(Path("agents/designs").resolve()), str(Path("agents/models").resolve()))
-    args = [(*c, episodes, backend, *where) for c in todo]
+    args = [(*c, episodes, b, backend, *where) for c in todo for b in range(seeds)]
     if ray_address is None:
-        return [run_cell(*a) for a in tqdm(args, desc="benchmark", disable=not progress)]
-    from driveline_agents.ray_utils import ray_map
+        parts = [run_cell(*a) for a in tqdm(args, desc="benchmark", disable=not progress)]
+    else:
+        from driveline_agents.ray_utils import ray_map
 
-    return ray_map(run_cell, args, ray_address, desc="benchmark", progress=progress, workers=ray_workers)
+        parts = ray_map(run_cell, args, ray_address, desc="benchmark", progress=progress, workers=ray_workers)
+    return [combine(parts[k * seeds : (k + 1) * seeds]) for k in range(len(todo))]
 
 
 def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:
@@ -354,7 +379,11 @@ def main(argv: list[str] | None = None) -> int:
         "--tasks", nargs="+", default=["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0", "SpeedTrackingRobust-v0"]
     )
     ap.add_argument("--controllers", nargs="+", default=None)
-    ap.add_argument("--episodes", type=int, default=32)
+    ap.add_argument("--episodes", type=int, default=32, help="random scenarios per seed block")
+    ap.add_argument(
+        "--seeds", type=int, default=1, metavar="N",
+        help="seed blocks per cell: N × EPISODES random scenarios, seeds 0, 1, ...; each block its own (Ray) task",
+    )  # fmt: skip
     ap.add_argument("--backend", default=None)
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--no-progress", action="store_true")
@@ -368,7 +397,9 @@ def main(argv: list[str] | None = None) -> int:
         "ADDRESS (e.g. ray://head:10001 or auto); extra [ray]",
     )
     a = ap.parse_args(argv)
-    results = run(a.tasks, a.controllers, a.episodes, a.backend, progress=not a.no_progress, ray_address=a.ray)
+    results = run(
+        a.tasks, a.controllers, a.episodes, a.backend, progress=not a.no_progress, ray_address=a.ray, seeds=a.seeds
+    )
     write(results, a.out)
     pngs = plot(results, a.out)
     print(f"wrote {a.out}/benchmark.md, .csv, .json and {len(pngs)} PNGs")
