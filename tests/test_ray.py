@@ -51,3 +51,27 @@ def test_one_rllib_ppo_iteration_on_the_rust_batch() -> None:
     assert len(rows) == 1
     assert rows[0]["env_steps"] >= 256
     assert rows[0]["episode_return_mean"] < 0  # episodes completed, rewards are penalties
+
+
+def test_tiny_tune_sweep_equals_the_serial_one(tmp_path: Path) -> None:
+    pytest.importorskip("ray.tune", reason="the [rllib] extra (ray[tune]) is not installed")
+    from driveline_agents import sweep
+
+    trials = sweep.grid("TipIn-v0", ["ppo"], [0], [False, True], {"learning_rate": [3e-4, 1e-3]}, {"n_steps": 32})
+    kw = {"n_envs": 8, "eval_episodes": 2, "report_freq": 64, "progress": False}
+    serial = sweep.sweep("TipIn-v0", trials, 256, tmp_path / "serial", **kw)
+    tuned = sweep.sweep("TipIn-v0", trials, 256, tmp_path / "tune", ray_address="local", **kw)
+    assert not ray.is_initialized()
+    assert [c["name"] for c in tuned] == [t["name"] for t in trials]
+    for a, b in zip(serial, tuned, strict=True):
+        assert json.dumps(a["evaluation"]) == json.dumps(b["evaluation"]), a["name"]
+        assert a["hyperparameters"] == b["hyperparameters"] and a["options"] == b["options"]
+    assert len({c["evaluation"]["reward"] for c in tuned}) == 4  # every grid point trained its own agent
+    # Each Tune trial reported its progress (256 steps / every 64) before the final evaluation.
+    for t, card in zip(trials, tuned, strict=True):
+        path = tmp_path / "tune" / "tune" / "sweep" / t["name"] / "result.json"
+        rows = [json.loads(line) for line in path.read_text().splitlines()]
+        progress = [r for r in rows if "reward_per_step" in r]
+        assert len(progress) >= 3 and all(r["reward_per_step"] < 0 for r in progress)
+        assert rows[-1]["reward"] == card["evaluation"]["reward"]
+    assert (tmp_path / "tune" / "sweep.md").read_text() == (tmp_path / "serial" / "sweep.md").read_text()

@@ -1,4 +1,5 @@
-"""Running independent pieces of work as Ray tasks (extra ``[ray]``): the benchmark's cells today.
+"""Running independent pieces of work on Ray (extra ``[ray]``): the benchmark's cells as Ray tasks,
+the training sweeps through Ray Tune.
 
 ``address="local"`` starts a Ray cluster on this machine for the run (and stops it afterwards);
 any other value is passed to ``ray.init`` (``auto`` for the cluster this machine belongs to,
@@ -8,7 +9,8 @@ order, so a Ray run's output equals the serial run's for the same seeds.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import contextlib
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 
@@ -18,6 +20,28 @@ def _ray() -> Any:
     except ImportError:  # pragma: no cover - depends on the installed extras
         raise SystemExit('--ray needs Ray: pip install "driveline_agents[ray]"') from None
     return ray
+
+
+@contextlib.contextmanager
+def cluster(address: str, workers: int | None = None) -> Iterator[Any]:
+    """Ray, connected for the block: ``"local"`` starts a cluster of ``workers`` CPUs (default: all
+    cores) on this machine and stops it afterwards; any other address is joined (and left). A
+    Ray already initialised in this process is used as it is."""
+    ray = _ray()
+    started = not ray.is_initialized()
+    if started:
+        ray.init(
+            address=None if address == "local" else address,
+            num_cpus=workers if address == "local" else None,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+        )
+    try:
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def ray_map(
@@ -34,17 +58,7 @@ def ray_map(
     gets ``workers`` CPUs (default: all cores), i.e. that many tasks at a time."""
     from tqdm import tqdm
 
-    ray = _ray()
-    started = not ray.is_initialized()
-    if started:
-        ray.init(
-            address=None if address == "local" else address,
-            num_cpus=workers if address == "local" else None,
-            include_dashboard=False,
-            log_to_driver=False,
-            configure_logging=False,
-        )
-    try:
+    with cluster(address, workers) as ray:
         task = ray.remote(num_cpus=num_cpus)(fn)
         refs = [task.remote(*a) for a in args]
         pending = list(refs)
@@ -53,6 +67,3 @@ def ray_map(
                 done, pending = ray.wait(pending, num_returns=1)
                 bar.update(len(done))
         return ray.get(refs)
-    finally:
-        if started:
-            ray.shutdown()

@@ -6,7 +6,9 @@ observation and reward normalisation (``VecNormalize``), evaluation on held-out 
 TensorBoard logs and checkpoints, and writes under ``agents/models/NAME/``: ``model.zip``,
 ``vecnormalize.pkl`` and ``card.json`` (task, options, algorithm, hyper-parameters, seeds,
 timesteps, wall time, final evaluation). ``load_agent(path, env)`` runs a saved agent behind the
-controllers' interface (``act(obs) -> actions``).
+controllers' interface (``act(obs) -> actions``). Several ``--algo``/``--seed`` values,
+``--compensator both`` or ``--grid KEY=V1,V2`` make a sweep (``driveline_agents.sweep``), with
+``--ray [ADDRESS]`` as Ray Tune trials.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import argparse
 import json
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -143,6 +146,24 @@ def load_agent(path: Path | str) -> SB3Policy:
     return SB3Policy(model, obs_rms, clip, eps, card.get("name", path.name), residual, spec)
 
 
+def _progress_callback(report: Callable[[dict[str, float]], None], every: int) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Progress(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.total, self.count, self.last = 0.0, 0, 0
+
+        def _on_step(self) -> bool:
+            r = self.training_env.get_original_reward()  # VecNormalize: the task's own reward
+            self.total, self.count = self.total + float(np.sum(r)), self.count + len(r)
+            if self.num_timesteps - self.last >= every:
+                report({"timesteps": float(self.num_timesteps), "reward_per_step": self.total / self.count})
+                self.total, self.count, self.last = 0.0, 0, self.num_timesteps
+            return True
+
+    return Progress()
+
+
 def train(
     task: str,
     algo: str,
@@ -162,11 +183,17 @@ def train(
     options: dict[str, Any] | None = None,
     torch_threads: int = 1,
     residual: float = 0.0,
+    threads: int | None = None,
+    report: Callable[[dict[str, float]], None] | None = None,
+    report_freq: int = 0,
 ) -> dict[str, Any]:
     """Trains one agent and (with ``out``) saves it; returns its card. Torch runs on
     ``torch_threads`` threads (small MLPs gain nothing from more, and the environment engine
-    wants the cores). ``residual`` > 0: actions are corrections of up to that many N·m on the
-    driver's demand (see ``residual_torque``)."""
+    wants the cores); the engine on ``threads`` (default: all cores; results do not depend on
+    it). ``residual`` > 0: actions are corrections of up to that many N·m on the driver's demand
+    (see ``residual_torque``). ``report`` (with ``report_freq`` > 0) is called every
+    ``report_freq`` env steps with the timesteps so far and the mean reward per env step since
+    the last call (how a Ray Tune trial reports progress to its scheduler)."""
     import torch
 
     if tensorboard is not None:
@@ -186,7 +213,7 @@ def train(
     opts = {**(options or {}), "compensator": compensator}
 
     def make_env(n: int, s: int) -> Any:
-        base = DrivelineVecEnv(task, n_envs=n, seed=s, backend=backend, info_fields=(), **opts)
+        base = DrivelineVecEnv(task, n_envs=n, seed=s, threads=threads, backend=backend, info_fields=(), **opts)
         return residual_env(base, residual) if residual else base
 
     env = VecNormalize(make_env(n_envs, seed), gamma=0.99)
@@ -212,6 +239,8 @@ def train(
                 verbose=0,
             )
         )
+    if report is not None and report_freq > 0:
+        callbacks.append(_progress_callback(report, report_freq))
     if checkpoint_freq > 0 and target is not None:
         every = max(1, checkpoint_freq // n_envs)
         callbacks.append(CheckpointCallback(every, str(target / "checkpoints"), name_prefix=algo))
@@ -255,15 +284,28 @@ def train(
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.train", description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="TipIn-v0")
-    ap.add_argument("--algo", default="ppo", choices=ALGOS)
+    ap.add_argument("--algo", nargs="+", default=["ppo"], choices=ALGOS, help="several: a sweep over them")
     ap.add_argument("--timesteps", type=int, default=400_000)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", nargs="+", type=int, default=[0], help="several: a sweep over them")
     ap.add_argument("--n-envs", type=int, default=16)
-    ap.add_argument("--compensator", action="store_true")
+    ap.add_argument(
+        "--compensator", nargs="?", const="on", default="off", choices=("off", "on", "both"),
+        help="train with the compensator (on); both: a sweep over off and on",
+    )  # fmt: skip
     ap.add_argument("--backend", default=None, help="grpc://HOST:PORT (default: in-process)")
-    ap.add_argument("--out", type=Path, default=Path("agents/models"))
+    ap.add_argument("--out", type=Path, default=None, help="default: agents/models, for a sweep results/sweep")
     ap.add_argument("--name", default=None)
     ap.add_argument("--hp", action="append", default=[], metavar="KEY=VALUE", help="hyper-parameter override")
+    ap.add_argument(
+        "--grid", action="append", default=[], metavar="KEY=V1,V2",
+        help="sweep a hyper-parameter over these values (repeatable: the grid is their product)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+        help="run the sweep as Ray Tune trials: on a local Ray cluster started for it, or on the cluster "
+        "at ADDRESS (auto, ray://head:10001); extra [ray]",
+    )  # fmt: skip
+    ap.add_argument("--ray-workers", type=int, default=None, help="CPUs of the local Ray cluster (default: all)")
     ap.add_argument("--eval-episodes", type=int, default=32)
     ap.add_argument("--eval-freq", type=int, default=0, help="evaluate every N steps during training (0: off)")
     ap.add_argument("--checkpoint-freq", type=int, default=0, help="save a checkpoint every N steps (0: off)")
@@ -274,9 +316,34 @@ def main(argv: list[str] | None = None) -> int:
         help="actions correct the driver's demand by up to NM N·m (0: actions are the torque itself)",
     )  # fmt: skip
     a = ap.parse_args(argv)
+    comps = {"off": [False], "on": [True], "both": [False, True]}[a.compensator]
+    grid_hp = None
+    if a.grid:
+        from driveline_agents.sweep import parse_grid
+
+        grid_hp = parse_grid(a.grid)
+    if len(a.algo) > 1 or len(a.seed) > 1 or len(comps) > 1 or grid_hp or a.ray is not None:
+        from driveline_agents import sweep
+
+        per_run = {"--name": a.name, "--eval-freq": a.eval_freq, "--checkpoint-freq": a.checkpoint_freq,
+                   "--tensorboard": a.tensorboard}  # fmt: skip
+        given = [k for k, v in per_run.items() if v]
+        if given:
+            raise SystemExit(f"{', '.join(given)}: single runs only, not in a sweep")
+        try:
+            trials = sweep.grid(a.task, a.algo, a.seed, comps, grid_hp, _parse_hp(a.hp))
+        except ValueError as e:
+            raise SystemExit(str(e)) from None
+        out = a.out or Path("results/sweep")
+        sweep.sweep(
+            a.task, trials, a.timesteps, out, n_envs=a.n_envs, backend=a.backend, eval_episodes=a.eval_episodes,
+            residual=a.residual, ray_address=a.ray, ray_workers=a.ray_workers, progress=a.progress,
+        )  # fmt: skip
+        print((out / "sweep.md").read_text())
+        return 0
     card = train(
-        a.task, a.algo, a.timesteps, a.seed, a.n_envs, a.compensator, a.backend, a.out, a.name,
-        _parse_hp(a.hp), a.eval_episodes, a.eval_freq, a.checkpoint_freq, a.tensorboard, a.progress,
+        a.task, a.algo[0], a.timesteps, a.seed[0], a.n_envs, comps[0], a.backend, a.out or Path("agents/models"),
+        a.name, _parse_hp(a.hp), a.eval_episodes, a.eval_freq, a.checkpoint_freq, a.tensorboard, a.progress,
         residual=a.residual,
     )  # fmt: skip
     print(json.dumps(card, indent=2))
