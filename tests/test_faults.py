@@ -8,7 +8,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import grpc
@@ -21,49 +20,6 @@ from driveline_env._proto import driveline_pb2_grpc as pb_grpc
 
 ROOT = Path(__file__).resolve().parents[1]
 TLS = ROOT / "tests" / "data" / "tls"
-
-
-class Server:
-    """A `driveline serve` process on 127.0.0.1 and a free port."""
-
-    def __init__(self, binary: Path, *args: str) -> None:
-        self.proc = subprocess.Popen(
-            [str(binary), "serve", "--listen", "127.0.0.1:0", *args], stdout=subprocess.PIPE, text=True
-        )
-        line = self.proc.stdout.readline()
-        assert "listening on" in line, line
-        self.address = line.split("listening on ")[1].split()[0]
-        self.port = self.address.rsplit(":", 1)[1]
-        self.channel = grpc.insecure_channel(self.address, options=[("grpc.max_receive_message_length", 256 << 20)])
-        self.stub = pb_grpc.DrivelineEnvStub(self.channel)
-
-    def rss_mib(self) -> float:
-        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-        raise AssertionError("no VmRSS")
-
-    def stop(self) -> int:
-        self.channel.close()
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        return self.proc.wait(timeout=30)
-
-
-@pytest.fixture
-def make_server(driveline_bin: Path) -> Iterator:
-    started: list[Server] = []
-
-    def make(*args: str) -> Server:
-        s = Server(driveline_bin, *args)
-        started.append(s)
-        return s
-
-    yield make
-    for s in started:
-        if s.proc.poll() is None:
-            s.proc.kill()
-            s.proc.wait()
 
 
 def steps(env: DrivelineVectorEnv, n: int) -> list[np.ndarray]:

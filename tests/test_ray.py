@@ -75,3 +75,40 @@ def test_tiny_tune_sweep_equals_the_serial_one(tmp_path: Path) -> None:
         assert len(progress) >= 3 and all(r["reward_per_step"] < 0 for r in progress)
         assert rows[-1]["reward"] == card["evaluation"]["reward"]
     assert (tmp_path / "tune" / "sweep.md").read_text() == (tmp_path / "serial" / "sweep.md").read_text()
+
+
+def test_rllib_env_runners_each_on_their_own_server(make_server) -> None:
+    pytest.importorskip("ray.rllib", reason="the [rllib] extra is not installed")
+    from driveline_agents import rllib
+    from driveline_agents.rllib_runner import backend_for
+    from driveline_env._proto import driveline_pb2 as pb
+
+    assert [backend_for(["a", "b"], k) for k in range(5)] == ["a", "a", "b", "a", "b"]
+    with pytest.raises(ValueError, match="not both"):
+        rllib.ppo_config("TipIn-v0", backends=["grpc://x:1"], backend="grpc://y:1")
+    with pytest.raises(ValueError, match="empty list"):
+        rllib.ppo_config("TipIn-v0", backends=[])
+    servers = [make_server("--idle-timeout", "60"), make_server("--idle-timeout", "60")]
+    cfg = rllib.ppo_config(
+        "TipIn-v0",
+        env_runners=2,
+        envs_per_runner=4,
+        rollout_fragment_length=32,
+        minibatch_size=128,
+        num_epochs=1,
+        episode_seconds=0.2,
+        backends=[f"grpc://{s.address}" for s in servers],
+    )
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        algo = cfg.build_algo()
+        try:
+            # Each runner's batch of 4 lives on its own server.
+            assert [s.stub.ListBatches(pb.ListBatchesRequest()).total_envs for s in servers] == [4, 4]
+            r = algo.train()
+            assert r["env_runners"]["num_env_steps_sampled"] >= 2 * 4 * 32
+            assert r["env_runners"]["episode_return_mean"] < 0
+        finally:
+            algo.stop()
+    finally:
+        ray.shutdown()

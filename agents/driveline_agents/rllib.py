@@ -2,14 +2,15 @@
 (Gymnasium's ``vector_entry_point``) instead of N Python copies of an env (extra ``[rllib]``).
 
 ``python -m driveline_agents.rllib --task TipIn-v0 --iterations 10 --env-runners 2
---envs-per-runner 64 [--backend grpc://HOST:PORT] [--ray ADDRESS]`` trains PPO and prints each
-iteration's sampled steps, throughput and mean episode return. ``ppo_config`` is the same
-configuration for your own scripts or Tune.
+--envs-per-runner 64 [--backend grpc://HOST:PORT | --backends URL1 URL2 ...] [--ray ADDRESS]``
+trains PPO and prints each iteration's sampled steps, throughput and mean episode return.
+``ppo_config`` is the same configuration for your own scripts or Tune.
 
 The env id is given as ``"driveline_env:driveline_env/TASK"`` so that every EnvRunner process
 imports the package (which registers the tasks) before ``gym.make_vec``; the task's options go
 through ``env_config`` as the env's keyword arguments (``backend="grpc://..."`` included: every
-runner then steps its batch on that server).
+runner then steps its batch on that server; ``backends=[...]`` gives each runner its own, through
+``driveline_agents.rllib_runner.DrivelineEnvRunner``).
 """
 
 from __future__ import annotations
@@ -37,15 +38,26 @@ def ppo_config(
     num_epochs: int = 4,
     lr: float = 3e-4,
     seed: int | None = 0,
+    backends: list[str] | None = None,
     **options: Any,
 ) -> Any:
     """A PPO configuration on ``task`` with ``env_runners`` EnvRunners, each stepping one Rust batch
     of ``envs_per_runner`` instances; ``options`` are the task's (``compensator=True``,
-    ``backend="grpc://..."``, ...)."""
+    ``backend="grpc://..."`` for every runner on one server, ...). ``backends``: one server per
+    runner instead, runner k on ``backends[(k - 1) % len(backends)]``."""
     try:
         from ray.rllib.algorithms.ppo import PPOConfig
+
+        from driveline_agents.rllib_runner import DrivelineEnvRunner
     except ImportError:  # pragma: no cover - depends on the installed extras
         raise SystemExit('RLlib is not installed: pip install "driveline_agents[rllib]"') from None
+
+    if backends is not None:
+        if "backend" in options:
+            raise ValueError("give backend (every runner) or backends (one per runner), not both")
+        if not backends:
+            raise ValueError("backends: an empty list (give at least one grpc://HOST:PORT)")
+        options["backends"] = list(backends)
 
     batch = train_batch_size or max(env_runners, 1) * envs_per_runner * rollout_fragment_length
     return (
@@ -57,6 +69,7 @@ def ppo_config(
             gym_env_vectorize_mode="vector_entry_point",
             rollout_fragment_length=rollout_fragment_length,
             num_cpus_per_env_runner=1,
+            env_runner_cls=DrivelineEnvRunner,
         )
         .training(train_batch_size_per_learner=batch, minibatch_size=minibatch_size, num_epochs=num_epochs, lr=lr)
         .debugging(seed=seed)
@@ -111,12 +124,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--envs-per-runner", type=int, default=64)
     ap.add_argument("--compensator", action="store_true")
     ap.add_argument("--backend", default=None, help="grpc://HOST:PORT: every runner steps its batch on that server")
+    ap.add_argument(
+        "--backends", nargs="+", default=None, metavar="URL",
+        help="one server per runner: runner k steps on the k-th URL (round robin)",
+    )  # fmt: skip
     ap.add_argument("--ray", default=None, metavar="ADDRESS", help="an existing Ray cluster (default: a local one)")
     a = ap.parse_args(argv)
     opts: dict[str, Any] = {"compensator": a.compensator}
     if a.backend:
         opts["backend"] = a.backend
-    cfg = ppo_config(a.task, env_runners=a.env_runners, envs_per_runner=a.envs_per_runner, **opts)
+    cfg = ppo_config(a.task, env_runners=a.env_runners, envs_per_runner=a.envs_per_runner, backends=a.backends, **opts)
     train(cfg, a.iterations, a.ray)
     return 0
 
