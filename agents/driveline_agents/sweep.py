@@ -126,6 +126,33 @@ def _metrics(card: dict[str, Any]) -> dict[str, float]:
     return {k: float(v) for k, v in card["evaluation"].items() if isinstance(v, (int, float))}
 
 
+def fixed_args(
+    task: str,
+    timesteps: int,
+    out: Path,
+    n_envs: int = 16,
+    backend: str | None = None,
+    eval_episodes: int = 32,
+    options: dict[str, Any] | None = None,
+    residual: float = 0.0,
+    report_freq: int = 10_000,
+) -> dict[str, Any]:
+    """What every trial of a sweep shares (``run_trial``'s second argument)."""
+    return {
+        "task": task,
+        "timesteps": timesteps,
+        "n_envs": n_envs,
+        "backend": backend,
+        "out": str(Path(out).resolve()),
+        "eval_episodes": eval_episodes,
+        "options": dict(options or {}),
+        "residual": residual,
+        # One engine thread per trial: a trial holds one CPU.
+        "threads": 1,
+        "report_freq": report_freq,
+    }
+
+
 def sweep(
     task: str,
     trials: list[dict[str, Any]],
@@ -146,19 +173,7 @@ def sweep(
     ``sweep.json`` into ``out``. Serially unless ``ray_address`` (``"local"``: a Ray cluster of
     ``ray_workers`` CPUs started on this machine for the sweep)."""
     out = Path(out).resolve()
-    fixed = {
-        "task": task,
-        "timesteps": timesteps,
-        "n_envs": n_envs,
-        "backend": backend,
-        "out": str(out),
-        "eval_episodes": eval_episodes,
-        "options": dict(options or {}),
-        "residual": residual,
-        # One engine thread per trial: a trial holds one CPU.
-        "threads": 1,
-        "report_freq": report_freq,
-    }
+    fixed = fixed_args(task, timesteps, out, n_envs, backend, eval_episodes, options, residual, report_freq)
     if ray_address is None:
         from tqdm import tqdm
 
@@ -186,7 +201,9 @@ def _tune(
             tune.with_resources(_tune_trainable, {"cpu": 1}),
             param_space={"trial": tune.grid_search(trials), "fixed": fixed},
             # No metric here: progress reports carry reward_per_step, only the last the evaluation.
-            tune_config=tune.TuneConfig(trial_name_creator=_trial_label, trial_dirname_creator=_trial_label),
+            tune_config=tune.TuneConfig(
+                trial_name_creator=_trial_label, trial_dirname_creator=_trial_label, reuse_actors=True
+            ),
             run_config=tune.RunConfig(name="sweep", storage_path=str(out / "tune"), verbose=1 if progress else 0),
         )
         grid_result = tuner.fit()
