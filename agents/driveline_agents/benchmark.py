@@ -283,8 +283,23 @@ def run(
     else:
         from driveline_agents.ray_utils import ray_map
 
-        parts = ray_map(run_cell, args, ray_address, desc="benchmark", progress=progress, workers=ray_workers)
+        # Longest cells first (by episode length), so that no long cell starts last and runs alone.
+        cost = {t: _episode_steps(t) for t in tasks}
+        order = sorted(range(len(args)), key=lambda i: -cost[args[i][1]])
+        done = ray_map(
+            run_cell, [args[i] for i in order], ray_address, desc="benchmark", progress=progress, workers=ray_workers
+        )
+        parts = [None] * len(args)
+        for i, part in zip(order, done, strict=True):
+            parts[i] = part
     return [combine(parts[k * seeds : (k + 1) * seeds]) for k in range(len(todo))]
+
+
+def _episode_steps(task: str) -> int:
+    from driveline_env import _core
+    from driveline_env.options import config_json, task_name
+
+    return int(json.loads(_core.task_spec(task_name(task), config_json({})))["episode_steps"])
 
 
 def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:
