@@ -49,8 +49,9 @@ def _pool_sweep(trials: list[dict[str, Any]], timesteps: int, out: Path) -> list
         return pool.starmap(sweep.run_trial, [(t, fixed) for t in trials])
 
 
-def sweep_scaling(timesteps: int) -> list[tuple[str, float, bool]]:
-    """(run, wall seconds, evaluations equal to the serial run's) of a 4-trial PPO sweep: serially,
+def sweep_scaling(timesteps: int) -> list[tuple[str, float, bool, list[float]]]:
+    """(run, wall seconds, evaluations equal to the serial run's, each trial's training seconds) of a
+    4-trial PPO sweep: serially,
     on a plain pool of 2 processes, and as Ray Tune trials on 2 workers."""
     import tempfile
 
@@ -72,13 +73,13 @@ def sweep_scaling(timesteps: int) -> list[tuple[str, float, bool]]:
             wall = time.perf_counter() - t
             evals = json.dumps([c["evaluation"] for c in cards])
             reference = reference or evals
-            rows.append((label, wall, evals == reference))
             each = [c["wall_seconds"] for c in cards]
+            rows.append((label, wall, evals == reference, each))
             print(f"sweep {label}: {len(trials)} trials in {wall:.1f} s (training of each: {each} s)")
     return rows
 
 
-def _sweep_lines(rows: list[tuple[str, float, bool]], timesteps: int) -> list[str]:
+def _sweep_lines(rows: list[tuple[str, float, bool, list[float]]], timesteps: int) -> list[str]:
     out = [
         "",
         "## Training sweep through Ray Tune",
@@ -87,13 +88,14 @@ def _sweep_lines(rows: list[tuple[str, float, bool]], timesteps: int) -> list[st
         "serially, on a plain pool of 2 processes, and with `--ray` (a local cluster of 2 CPUs, one trial per "
         "CPU). Wall: the whole sweep, process and cluster start and every trial's evaluation included.",
         "",
-        "| run | wall [s] | speed-up | efficiency | evaluations equal to serial |",
-        "|---|---|---|---|---|",
+        "| run | wall [s] | speed-up | efficiency | training of each trial [s] | evaluations equal to serial |",
+        "|---|---|---|---|---|---|",
     ]
     base = rows[0][1]
-    for k, (label, wall, same) in enumerate(rows):
+    for k, (label, wall, same, each) in enumerate(rows):
         eff = f"{base / wall / 2:.0%}" if k else "—"
-        out.append(f"| {label} | {wall:.1f} | {base / wall:.2f}× | {eff} | {same} |")
+        times = ", ".join(f"{w:.1f}" for w in each)
+        out.append(f"| {label} | {wall:.1f} | {base / wall:.2f}× | {eff} | {times} | {same} |")
     return out
 
 
