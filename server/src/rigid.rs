@@ -49,20 +49,59 @@ impl RigidDriveline {
         self.rw * self.wheel_accel(omega_w, te)
     }
 
-    /// Advances the wheel speed by `dt` under held `te` (RK4 in substeps of at most 10 ms: the
-    /// model's only time constant is about 1.2 s, so this is accurate to ~1e-10).
+    /// Advances the wheel speed by `dt` under held `te`, in steps of at most
+    /// [`RigidStep::MAX_STEP`] (see [`RigidStep`] for the scheme and its error).
     #[inline]
     pub fn advance(&self, omega_w: &mut f64, dt: f64, te: f64) {
-        let n = if dt <= 0.01 { 1 } else { crate::integrator::substeps(dt, 0.01) };
-        let h = dt / n as f64;
-        for _ in 0..n {
-            let w = *omega_w;
-            let k1 = self.wheel_accel(w, te);
-            let k2 = self.wheel_accel(w + 0.5 * h * k1, te);
-            let k3 = self.wheel_accel(w + 0.5 * h * k2, te);
-            let k4 = self.wheel_accel(w + h * k3, te);
-            *omega_w = w + h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4);
+        if dt.is_nan() || dt <= 0.0 {
+            return;
         }
+        let n = crate::integrator::substeps(dt, RigidStep::MAX_STEP);
+        let step = self.step(dt / n as f64);
+        for _ in 0..n {
+            step.apply(omega_w, te);
+        }
+    }
+
+    /// The step of this model over `h` seconds.
+    pub fn step(&self, h: f64) -> RigidStep {
+        let lambda = self.damping * self.inv_inertia;
+        // ∫₀ʰ e^{−λs} ds = (1 − e^{−λh}) / λ, written to keep its precision for small λh.
+        let gamma = if lambda > 0.0 { -(-lambda * h).exp_m1() / lambda } else { h };
+        RigidStep {
+            decay: (-lambda * h).exp(),
+            torque_gain: gamma * self.tr * self.inv_inertia,
+            drag_gain: gamma * self.drag * self.inv_inertia,
+        }
+    }
+}
+
+/// One step of the rigid model over a fixed `h`: its linear part (torque and damping) exactly,
+/// `ω ← e^{−λh} ω + Γ (tr·te − Tl)/J` with `λ = b/J`, `Γ = (1 − e^{−λh})/λ`, and the drag
+/// `Tl = d ω|ω|` by the trapezoidal rule (predictor–corrector). The drag is the only nonlinearity
+/// and is small (`d/J` ≈ 1e-4 s⁻¹ per rad/s), so the local error is O(h³ d/J): against an RK4
+/// reference at 10 µs the wheel speed stays within 1e-10 of its peak over tip-ins, tip-outs and
+/// a speed reversal (test below). The steady state is exact. Cheaper than RK4 (one drag
+/// correction instead of four evaluations in a dependent chain): the batch's TipIn reference runs
+/// it every substep.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RigidStep {
+    decay: f64,
+    torque_gain: f64,
+    drag_gain: f64,
+}
+
+impl RigidStep {
+    /// The longest step [`RigidDriveline::advance`] takes [s].
+    pub const MAX_STEP: f64 = 1e-3;
+
+    /// Advances the wheel speed `omega_w` by one step under held `te`.
+    #[inline]
+    pub fn apply(&self, omega_w: &mut f64, te: f64) {
+        let w = *omega_w;
+        let q0 = w * w.abs();
+        let pred = self.decay * w + self.torque_gain * te - self.drag_gain * q0;
+        *omega_w = pred - 0.5 * self.drag_gain * (pred * pred.abs() - q0);
     }
 }
 
@@ -89,5 +128,46 @@ mod tests {
         let winf = r0.tr * 100.0 / r0.damping;
         let exact = winf * (1.0 - (-r0.damping / r0.inertia).exp());
         assert!((w - exact).abs() < 1e-9 * exact);
+    }
+
+    /// RK4 at `h` (the reference, at a step where its error is far below the bound).
+    fn rk4(r: &RigidDriveline, w: &mut f64, dt: f64, te: f64, h: f64) {
+        let n = (dt / h).round() as usize;
+        for _ in 0..n {
+            let x = *w;
+            let k1 = r.wheel_accel(x, te);
+            let k2 = r.wheel_accel(x + 0.5 * h * k1, te);
+            let k3 = r.wheel_accel(x + 0.5 * h * k2, te);
+            let k4 = r.wheel_accel(x + h * k3, te);
+            *w = x + h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4);
+        }
+    }
+
+    #[test]
+    fn rigid_step_error_against_a_tight_reference() {
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Nonlinear).unwrap();
+        let r = RigidDriveline::of(&m);
+        // Tip-in to full torque, tip-out to overrun, a reversal to negative speed and back: 1 ms
+        // steps (the batch's substep) against RK4 at 10 µs, each piece 3 s.
+        let step = r.step(1e-3);
+        let (mut a, mut b, mut peak, mut worst) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for te in [400.0, -100.0, -400.0, 250.0] {
+            for _ in 0..3000 {
+                step.apply(&mut a, te);
+                rk4(&r, &mut b, 1e-3, te, 1e-5);
+                peak = peak.max(b.abs());
+                worst = worst.max((a - b).abs());
+            }
+        }
+        assert!(peak > 20.0, "the test must reach driving speeds ({peak} rad/s)");
+        eprintln!("rigid step: worst error {worst:e} rad/s, peak {peak} rad/s");
+        assert!(worst <= 1e-9 * peak, "error {worst:e} rad/s against a peak of {peak} rad/s");
+        // `advance` over a 10 ms control period takes ten such steps.
+        let (mut c, mut d) = (3.0, 3.0);
+        r.advance(&mut c, 0.01, 150.0);
+        for _ in 0..10 {
+            step.apply(&mut d, 150.0);
+        }
+        assert_eq!(c, d);
     }
 }

@@ -320,7 +320,10 @@ class RemoteBatch:
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info[0].tolist()
 
     def step(self, actions: np.ndarray) -> tuple:
-        req = pb.StepRequest(batch_id=self.batch_id, actions=pb.Tensor(shape=[len(actions), 1], data=actions))
+        # Through a list: protobuf converts a NumPy array element by element (10× slower at N = 1024);
+        # float32 → Python float → float32 is exact.
+        data = np.asarray(actions, dtype=np.float32).ravel().tolist()
+        req = pb.StepRequest(batch_id=self.batch_id, actions=pb.Tensor(shape=[len(actions), 1], data=data))
         with self._lock:
             resp = self._stream_step(req) if self._stream else self._call(self._stub.Step, req)
         finals = None

@@ -622,6 +622,8 @@ fn step_instance(
         Scenario::TipIn(s) => Some(s.sampler(&inst.pedal, inst.t)),
         Scenario::Speed(_) => None,
     };
+    // The rigid reference's step over one substep (one exp per control period).
+    let rigid = inst.rigid.step(h);
     let start = model.outputs(x);
     let mut demand = pedal.as_ref().map_or(0.0, |p| p.value());
     let mut e_prev = track_signal(&start) - reference(inst, inst.t, demand);
@@ -648,7 +650,7 @@ fn step_instance(
         }
         if let Some(p) = pedal.as_mut() {
             p.advance();
-            inst.rigid.advance(&mut inst.w_rigid, h, clip_torque(p.value()));
+            rigid.apply(&mut inst.w_rigid, clip_torque(p.value()));
             p.advance();
             demand = p.value();
         }
