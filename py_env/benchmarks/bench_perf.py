@@ -120,6 +120,21 @@ def grpc_figures(t: float) -> dict[str, float]:
         server.wait(timeout=10)
 
 
+def machine_scaling() -> float:
+    """Throughput of 2 compute-bound processes against 1 (a scalar pure-Python loop, no memory
+    traffic, best of 3): the ceiling this machine's second core gives any workload."""
+    code = "import time\nt = time.perf_counter()\nx = 0.0\nfor i in range(6_000_000): x = x * 0.999999 + 1.0\n"
+    code += "print(time.perf_counter() - t)"
+
+    def wall(k: int) -> float:
+        procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for _ in range(k)]
+        return max(float(p.communicate()[0]) for p in procs)
+
+    one = min(wall(1) for _ in range(3))
+    two = min(wall(2) for _ in range(3))
+    return 2 * one / two
+
+
 def ppo_env_fraction(timesteps: int, info_fields: tuple[str, ...] | None = None) -> tuple[float, float]:
     """(fraction of PPO's wall time spent inside the env, wall seconds) for 64 envs."""
     import torch
@@ -196,6 +211,14 @@ def main() -> int:
         target = "≥ 1.8×" if n >= 1024 else "no loss (≥ 0.95×)"
         ok = two / one >= (1.8 if n >= 1024 else 0.95)
         row(f"thread scaling 1 → 2, N={n}", f"{two / one:.2f}×", target, f"1 thread {one / 1e6:.2f} M/s", ok)
+    ceiling = machine_scaling()
+    row(
+        "machine ceiling: 2 compute-bound processes vs 1 (scalar loop, no memory traffic)",
+        f"{ceiling:.2f}×",
+        "—",
+        "what any 2-thread figure can reach here",
+        None,
+    )
     single = gym.make("driveline_env/TipIn-v0")
     single.reset(seed=0)
     acts = random_actions(1)
