@@ -10,6 +10,10 @@ import pytest
 
 from driveline_agents import benchmark
 
+#: A tiny PPO iteration: fragments of 32 steps, one epoch, and episodes of 0.2 s (20 steps, from
+#: env_config) so that every instance ends one within the steps it samples.
+TINY_PPO = {"rollout_fragment_length": 32, "minibatch_size": 128, "num_epochs": 1, "episode_seconds": 0.2}
+
 ray = pytest.importorskip("ray", reason="the [ray] extra is not installed")
 
 
@@ -36,17 +40,8 @@ def test_one_rllib_ppo_iteration_on_the_rust_batch() -> None:
     pytest.importorskip("ray.rllib", reason="the [rllib] extra is not installed")
     from driveline_agents import rllib
 
-    # One EnvRunner stepping one batch of 8 instances through the vector entry point; episodes of
-    # 0.2 s (20 steps, from env_config) so that every instance ends one within the 32 it samples.
-    cfg = rllib.ppo_config(
-        "TipIn-v0",
-        env_runners=1,
-        envs_per_runner=8,
-        rollout_fragment_length=32,
-        minibatch_size=128,
-        num_epochs=1,
-        episode_seconds=0.2,
-    )
+    # One EnvRunner stepping one batch of 8 instances through the vector entry point.
+    cfg = rllib.ppo_config("TipIn-v0", env_runners=1, envs_per_runner=8, **TINY_PPO)
     rows = rllib.train(cfg, iterations=1, log=False)
     assert len(rows) == 1
     assert rows[0]["env_steps"] >= 256
@@ -89,16 +84,8 @@ def test_rllib_env_runners_each_on_their_own_server(make_server) -> None:
     with pytest.raises(ValueError, match="empty list"):
         rllib.ppo_config("TipIn-v0", backends=[])
     servers = [make_server("--idle-timeout", "60"), make_server("--idle-timeout", "60")]
-    cfg = rllib.ppo_config(
-        "TipIn-v0",
-        env_runners=2,
-        envs_per_runner=4,
-        rollout_fragment_length=32,
-        minibatch_size=128,
-        num_epochs=1,
-        episode_seconds=0.2,
-        backends=[f"grpc://{s.address}" for s in servers],
-    )
+    backends = [f"grpc://{s.address}" for s in servers]
+    cfg = rllib.ppo_config("TipIn-v0", env_runners=2, envs_per_runner=4, backends=backends, **TINY_PPO)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
         algo = cfg.build_algo()

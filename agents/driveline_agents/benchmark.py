@@ -296,10 +296,9 @@ def run(
 
 
 def _episode_steps(task: str) -> int:
-    from driveline_env import _core
-    from driveline_env.options import config_json, task_name
+    from driveline_env.options import task_spec_dict
 
-    return int(json.loads(_core.task_spec(task_name(task), config_json({})))["episode_steps"])
+    return int(task_spec_dict(task)["episode_steps"])
 
 
 def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:

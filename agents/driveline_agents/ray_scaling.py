@@ -3,8 +3,9 @@
 - the benchmark: the same reduced suite serially in-process, then as Ray tasks on a local cluster
   of 1 and of 2 workers; cells per second, the speed-up over the serial run and the efficiency
   (speed-up / workers), and whether the tables are equal;
-- a training sweep (PPO × 2 seeds × ± compensator) serially and as Ray Tune trials on 2 workers:
-  the wall time, speed-up, and whether every trial's evaluation is equal;
+- a training sweep (PPO × 2 seeds × ± compensator) serially, on a plain pool of 2 processes and
+  as Ray Tune trials on 2 workers: the wall time, speed-up, each trial's training time, and
+  whether every trial's evaluation is equal;
 - RLlib PPO: env steps per second sampled by 0 (the driver's own runner, in-process), 1 and 2
   EnvRunners of one Rust batch each, sampling alone and whole training iterations, against the
   batch stepped with random actions and no policy in this process.
@@ -50,9 +51,9 @@ def _pool_sweep(trials: list[dict[str, Any]], timesteps: int, out: Path) -> list
 
 
 def sweep_scaling(timesteps: int) -> list[tuple[str, float, bool, list[float]]]:
-    """(run, wall seconds, evaluations equal to the serial run's, each trial's training seconds) of a
-    4-trial PPO sweep: serially,
-    on a plain pool of 2 processes, and as Ray Tune trials on 2 workers."""
+    """(run, wall seconds, evaluations equal to the serial run's, each trial's training seconds) of
+    a 4-trial PPO sweep: serially, on a plain pool of 2 processes, and as Ray Tune trials on 2
+    workers."""
     import tempfile
 
     from driveline_agents import sweep
@@ -103,9 +104,9 @@ def rllib_scaling(envs_per_runner: int, fragment: int = 64, rounds: int = 4) -> 
     """Per setting (0, 1, 2 EnvRunners): env steps/s sampled (``rounds`` rounds of ``fragment``
     steps per env, all runners at once, after one warm-up round) and of whole PPO iterations."""
     import numpy as np
-    import ray
 
     from driveline_agents import rllib
+    from driveline_agents.ray_utils import cluster
     from driveline_env import DrivelineVectorEnv
 
     # The batch alone: random actions, no policy, no Ray.
@@ -119,8 +120,7 @@ def rllib_scaling(envs_per_runner: int, fragment: int = 64, rounds: int = 4) -> 
     venv.close()
     rows = [{"setting": "batch alone, random actions (no RLlib)", "runners": None, "sample": plain, "train": None}]
     for runners in (0, 1, 2):
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
-        try:
+        with cluster("local", 2):
             cfg = rllib.ppo_config(
                 "TipIn-v0", env_runners=runners, envs_per_runner=envs_per_runner, rollout_fragment_length=fragment
             )
@@ -140,8 +140,6 @@ def rllib_scaling(envs_per_runner: int, fragment: int = 64, rounds: int = 4) -> 
                 trained = steps / (time.perf_counter() - t)
             finally:
                 algo.stop()
-        finally:
-            ray.shutdown()
         label = "local runner (in the driver)" if runners == 0 else f"{runners} EnvRunner{'s' if runners > 1 else ''}"
         rows.append({"setting": label, "runners": runners, "sample": sampled, "train": trained})
         print(f"RLlib {label}: sampling {sampled:,.0f} env steps/s, training {trained:,.0f} env steps/s")

@@ -48,16 +48,13 @@ def ppo_config(
     try:
         from ray.rllib.algorithms.ppo import PPOConfig
 
-        from driveline_agents.rllib_runner import DrivelineEnvRunner
+        from driveline_agents.rllib_runner import DrivelineEnvRunner, checked_backends
     except ImportError:  # pragma: no cover - depends on the installed extras
         raise SystemExit('RLlib is not installed: pip install "driveline_agents[rllib]"') from None
 
     if backends is not None:
-        if "backend" in options:
-            raise ValueError("give backend (every runner) or backends (one per runner), not both")
-        if not backends:
-            raise ValueError("backends: an empty list (give at least one grpc://HOST:PORT)")
         options["backends"] = list(backends)
+    checked_backends(options)
 
     batch = train_batch_size or max(env_runners, 1) * envs_per_runner * rollout_fragment_length
     return (
@@ -81,11 +78,13 @@ def train(config: Any, iterations: int, address: str | None = None, log: bool = 
     """Builds the algorithm (starting a local Ray cluster unless one is running or ``address``
     names one), trains ``iterations`` iterations; returns per iteration the sampled env steps,
     the wall time and the mean episode return (NaN before the first episode ends)."""
-    import ray
+    from driveline_agents.ray_utils import cluster
 
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    with cluster(address or "local"):
+        return _train(config, iterations, log)
+
+
+def _train(config: Any, iterations: int, log: bool) -> list[dict[str, float]]:
     algo = config.build_algo()
     rows = []
     try:
@@ -111,8 +110,6 @@ def train(config: Any, iterations: int, address: str | None = None, log: bool = 
                 )
     finally:
         algo.stop()
-        if started:
-            ray.shutdown()
     return rows
 
 

@@ -159,21 +159,18 @@ def sweep(
     timesteps: int,
     out: Path,
     *,
-    n_envs: int = 16,
-    backend: str | None = None,
-    eval_episodes: int = 32,
-    options: dict[str, Any] | None = None,
-    residual: float = 0.0,
     ray_address: str | None = None,
     ray_workers: int | None = None,
-    report_freq: int = 10_000,
     progress: bool = True,
+    **shared: Any,
 ) -> list[dict[str, Any]]:
     """Trains every trial and returns their cards in ``trials``' order; writes ``sweep.md`` and
     ``sweep.json`` into ``out``. Serially unless ``ray_address`` (``"local"``: a Ray cluster of
-    ``ray_workers`` CPUs started on this machine for the sweep)."""
+    ``ray_workers`` CPUs started on this machine for the sweep). ``shared``: the rest of
+    ``fixed_args``' keywords (``n_envs``, ``backend``, ``eval_episodes``, ``options``,
+    ``residual``, ``report_freq``)."""
     out = Path(out).resolve()
-    fixed = fixed_args(task, timesteps, out, n_envs, backend, eval_episodes, options, residual, report_freq)
+    fixed = fixed_args(task, timesteps, out, **shared)
     if ray_address is None:
         from tqdm import tqdm
 

@@ -139,10 +139,9 @@ def load_agent(path: Path | str) -> SB3Policy:
     residual = float(card.get("residual", 0.0))
     spec = None
     if residual:
-        from driveline_env import _core
-        from driveline_env.options import config_json, task_name
+        from driveline_env.options import task_spec_dict
 
-        spec = json.loads(_core.task_spec(task_name(card["task"]), config_json(card.get("options", {}))))
+        spec = task_spec_dict(card["task"], card.get("options", {}))
     return SB3Policy(model, obs_rms, clip, eps, card.get("name", path.name), residual, spec)
 
 

@@ -79,9 +79,9 @@ impl RigidDriveline {
 /// One step of the rigid model over a fixed `h`: its linear part (torque and damping) exactly,
 /// `ω ← e^{−λh} ω + Γ (tr·te − Tl)/J` with `λ = b/J`, `Γ = (1 − e^{−λh})/λ`, and the drag
 /// `Tl = d ω|ω|` by the trapezoidal rule (predictor–corrector). The drag is the only nonlinearity
-/// and is small (`d/J` ≈ 1e-4 s⁻¹ per rad/s), so the local error is O(h³ d/J): against an RK4
-/// reference at 10 µs the wheel speed stays within 1e-10 of its peak over tip-ins, tip-outs and
-/// a speed reversal (test below). The steady state is exact. Cheaper than RK4 (one drag
+/// and is small (`d/J` ≈ 1e-4 s⁻¹ per rad/s), so the local error is O(h³ d/J): at h = 1 ms,
+/// against an RK4 reference at 10 µs, the wheel speed stays within 4.6e-10 of its peak over
+/// tip-ins, tip-outs and a speed reversal (the test holds it to 1e-9). The steady state is exact. Cheaper than RK4 (one drag
 /// correction instead of four evaluations in a dependent chain): the batch's TipIn reference runs
 /// it every substep.
 #[derive(Clone, Copy, Debug, PartialEq)]

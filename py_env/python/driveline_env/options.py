@@ -39,6 +39,11 @@ def config_json(options: Mapping[str, Any]) -> str:
     return json.dumps(plain)
 
 
+def task_spec_dict(task: str, options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The spec of ``task`` under ``options`` (a Gymnasium id or a task name), as a dict."""
+    return json.loads(_core.task_spec(task_name(task), config_json(options or {})))
+
+
 def task_name(task: str) -> str:
     """``driveline_env/TipIn-v0`` or ``TipIn-v0`` → ``TipIn-v0``."""
     return task.removeprefix("driveline_env/")

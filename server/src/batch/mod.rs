@@ -622,8 +622,8 @@ fn step_instance(
         Scenario::TipIn(s) => Some(s.sampler(&inst.pedal, inst.t)),
         Scenario::Speed(_) => None,
     };
-    // The rigid reference's step over one substep (one exp per control period).
-    let rigid = inst.rigid.step(h);
+    // TipIn: the rigid reference's step over one substep (made once per control period).
+    let rigid = pedal.as_ref().map(|_| inst.rigid.step(h));
     let start = model.outputs(x);
     let mut demand = pedal.as_ref().map_or(0.0, |p| p.value());
     let mut e_prev = track_signal(&start) - reference(inst, inst.t, demand);
@@ -648,7 +648,7 @@ fn step_instance(
                 if lag > 0.0 { applied + (te0 - applied) * (-((k as f64 + 0.5) * h) / lag).exp() } else { applied };
             integ.substep_own(x, te);
         }
-        if let Some(p) = pedal.as_mut() {
+        if let (Some(p), Some(rigid)) = (pedal.as_mut(), rigid) {
             p.advance();
             rigid.apply(&mut inst.w_rigid, clip_torque(p.value()));
             p.advance();
