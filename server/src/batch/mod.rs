@@ -22,7 +22,7 @@ use thiserror::Error;
 use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
 use crate::integrator::{Integrator, PiecewiseExact};
 use crate::model::{Driveline, ModelKind, NX, State, idx};
-use crate::rigid::RigidDriveline;
+use crate::rigid::{RigidDriveline, RigidStep};
 use crate::rng::Rng;
 use crate::steady::steady_state;
 use crate::tasks::{
@@ -38,6 +38,9 @@ pub const INFO_LEN: usize = INFO_FIELDS.len();
 pub const MAX_ENVS: usize = 1 << 24;
 /// Batches smaller than this run on the calling thread (no thread wake-ups for tiny batches).
 const MIN_PARALLEL: usize = 64;
+/// Jobs a step is split into per worker thread: enough for work stealing to even out instances
+/// that cost more (mode switches), few enough that scheduling stays small against the work.
+const JOBS_PER_THREAD: usize = 8;
 
 /// A batch request that cannot be served; the batch is unchanged.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -151,8 +154,42 @@ struct Ctx<'a> {
     nominal_rigid: RigidDriveline,
     channels: &'a [Channel],
     comp: Option<&'a Compensator>,
-    n_sub: usize,
+    sub: &'a Substeps,
+}
+
+/// The substep grid of a batch and the factors it makes constant for the batch (computed once
+/// instead of per instance and period).
+#[derive(Clone, Debug)]
+struct Substeps {
+    /// Integration substeps per control period and their length [s].
+    n: usize,
     h: f64,
+    /// Actuator lag factors `e^{−(k+½)h/τ}` at the substep midpoints, and `e^{−period/τ}`.
+    lag_decay: Vec<f64>,
+    period_decay: f64,
+    /// The compensated actuator's factors over half a substep and a whole one.
+    decay_half: f64,
+    decay: f64,
+    /// The nominal rigid reference's step over one substep.
+    rigid: RigidStep,
+}
+
+impl Substeps {
+    fn new(cfg: &TaskConfig, rigid: &RigidDriveline) -> Self {
+        let n = crate::integrator::substeps(cfg.control_period, cfg.substep);
+        let h = cfg.control_period / n as f64;
+        let lag = cfg.lag_tau;
+        let factor = |t: f64| if lag > 0.0 { (-t / lag).exp() } else { 0.0 };
+        Self {
+            n,
+            h,
+            lag_decay: (0..n).map(|k| factor((k as f64 + 0.5) * h)).collect(),
+            period_decay: factor(h * n as f64),
+            decay_half: factor(0.5 * h),
+            decay: factor(h),
+            rigid: rigid.step(h),
+        }
+    }
 }
 
 /// A batch of driveline environments of one task.
@@ -170,9 +207,7 @@ pub struct BatchEnv {
     pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
     started: bool,
-    /// Integration substeps per control period and their length [s].
-    n_sub: usize,
-    h: f64,
+    sub: Substeps,
     /// The inverse-simulation compensator of the nominal plant, if configured.
     comp: Option<Arc<Compensator>>,
 }
@@ -209,8 +244,9 @@ impl BatchEnv {
         }
         cfg.validate()?;
         let model = Driveline::new(cfg.params, ModelKind::Nonlinear).map_err(ConfigError::from)?;
-        let n_sub = crate::integrator::substeps(cfg.control_period, cfg.substep);
-        let h = cfg.control_period / n_sub as f64;
+        let nominal_rigid = RigidDriveline::of(&model);
+        let sub = Substeps::new(&cfg, &nominal_rigid);
+        let h = sub.h;
         let shared = Arc::new(PiecewiseExact::new(model, h));
         let comp = if cfg.compensator {
             // The inverse cannot be faster than the actuator it drives: ωb is capped at 1/lag_tau
@@ -221,7 +257,6 @@ impl BatchEnv {
         } else {
             None
         };
-        let nominal_rigid = RigidDriveline::of(&model);
         let channels = channels(cfg.task.family, cfg.observe);
         let base = seed.unwrap_or_else(entropy_seed);
         let blank_pedal = TipInScenario { t0: 0.0, t1: 0.0, onset: 0.0, zeta: 1.0, omega_n: 1.0 };
@@ -264,8 +299,7 @@ impl BatchEnv {
             pool,
             threads,
             started: false,
-            n_sub,
-            h,
+            sub,
             comp,
         })
     }
@@ -309,8 +343,7 @@ impl BatchEnv {
             nominal_rigid: self.nominal_rigid,
             channels: &self.channels,
             comp: self.comp.as_deref(),
-            n_sub: self.n_sub,
-            h: self.h,
+            sub: &self.sub,
         };
         for i in 0..n {
             if mask.is_none_or(|m| m[i]) {
@@ -356,13 +389,12 @@ impl BatchEnv {
             nominal_rigid: self.nominal_rigid,
             channels: &self.channels,
             comp: self.comp.as_deref(),
-            n_sub: self.n_sub,
-            h: self.h,
+            sub: &self.sub,
         };
         // Chunks of whole blocks: about one per thread, none for small batches.
         let blocks = n.div_ceil(LANES);
         let parallel = self.pool.is_some() && n >= MIN_PARALLEL;
-        let chunk_blocks = if parallel { blocks.div_ceil(self.threads * 32).max(1) } else { blocks };
+        let chunk_blocks = if parallel { blocks.div_ceil(self.threads * JOBS_PER_THREAD).max(1) } else { blocks };
         let ci = chunk_blocks * LANES;
         let (final_obs, final_mask) = match out.final_obs {
             Some((o, m)) => (Some(o), Some(m)),
@@ -430,6 +462,9 @@ fn store_state(state: &mut [f64], i: usize, x: &State) {
     }
 }
 
+/// Tests set this to run the portable path on a CPU with AVX2 (both must give the same bits).
+pub(crate) static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 /// One worker's share of a step: whole blocks of instances and the matching output rows.
 struct Job<'a> {
     state: &'a mut [f64],
@@ -446,7 +481,25 @@ struct Job<'a> {
 }
 
 impl Job<'_> {
+    /// Runs the job with the widest vector instructions the CPU has (the wheel and binaries are
+    /// built for baseline x86-64; the results are the same bits either way, as nothing is fused).
     fn run(&mut self, ctx: &Ctx<'_>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && !PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.run_avx2(ctx) };
+        }
+        self.run_portable(ctx)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&mut self, ctx: &Ctx<'_>) {
+        self.run_portable(ctx)
+    }
+
+    #[inline(always)]
+    fn run_portable(&mut self, ctx: &Ctx<'_>) {
         let d = ctx.channels.len();
         for (i, inst) in self.inst.iter_mut().enumerate() {
             let mut x = load_state(self.state, i);
@@ -535,7 +588,7 @@ fn reset_instance(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, seed: Optio
         }
     };
     if let Scenario::TipIn(s) = &inst.scenario {
-        inst.pedal = PedalTransition::new(s, 0.5 * ctx.h);
+        inst.pedal = PedalTransition::new(s, 0.5 * ctx.sub.h);
     }
     *x = steady_state(&model, t0).unwrap_or_else(|_| State::zeros());
     inst.w_rigid = x[idx::WHEEL_SPEED];
@@ -590,6 +643,7 @@ fn reference(inst: &Instance, t: f64, demand: f64) -> f64 {
 
 /// One control period of one instance; returns (reward, terminated, truncated) and writes the
 /// new observation into `obs` (left as it was if the state diverged).
+#[inline(always)]
 fn step_instance(
     ctx: &Ctx<'_>,
     inst: &mut Instance,
@@ -610,7 +664,7 @@ fn step_instance(
         inst.head = (inst.head + 1) % inst.delay.len();
         out
     };
-    let (h, n_sub) = (ctx.h, ctx.n_sub);
+    let (sub, h, n_sub) = (ctx.sub, ctx.sub.h, ctx.sub.n);
     let lag = cfg.lag_tau;
     let te0 = inst.te;
     let track_signal = |o: &crate::model::Outputs| match cfg.task.family {
@@ -623,14 +677,15 @@ fn step_instance(
         Scenario::Speed(_) => None,
     };
     // TipIn: the rigid reference's step over one substep (made once per control period).
-    let rigid = pedal.as_ref().map(|_| inst.rigid.step(h));
+    // The nominal rigid step is made once per batch; randomised instances make their own.
+    let rigid = pedal.as_ref().map(|_| if inst.model.is_none() { sub.rigid } else { inst.rigid.step(h) });
     let start = model.outputs(x);
     let mut demand = pedal.as_ref().map_or(0.0, |p| p.value());
     let mut e_prev = track_signal(&start) - reference(inst, inst.t, demand);
     let mut j_prev = start.jerk;
     let (mut e_sq, mut j_sq, mut j_peak) = (0.0, 0.0, j_prev.abs());
     let mut end = start;
-    let (decay_half, decay) = if lag > 0.0 { ((-0.5 * h / lag).exp(), (-h / lag).exp()) } else { (0.0, 0.0) };
+    let (decay_half, decay) = (sub.decay_half, sub.decay);
     let mut te_now = te0;
     for k in 0..n_sub {
         if let Some(c) = ctx.comp {
@@ -644,8 +699,7 @@ fn step_instance(
             integ.substep_own(x, te);
             c.advance(&mut inst.comp, h, applied, te);
         } else {
-            let te =
-                if lag > 0.0 { applied + (te0 - applied) * (-((k as f64 + 0.5) * h) / lag).exp() } else { applied };
+            let te = if lag > 0.0 { applied + (te0 - applied) * sub.lag_decay[k] } else { applied };
             integ.substep_own(x, te);
         }
         if let (Some(p), Some(rigid)) = (pedal.as_mut(), rigid) {
@@ -666,7 +720,7 @@ fn step_instance(
     inst.te = if ctx.comp.is_some() {
         te_now
     } else if lag > 0.0 {
-        applied + (te0 - applied) * (-period / lag).exp()
+        applied + (te0 - applied) * sub.period_decay
     } else {
         applied
     };
@@ -709,7 +763,7 @@ fn step_instance(
 /// The `noop_model` step: only the episode clock moves (what is left is the framework's cost).
 #[inline]
 fn noop_step(ctx: &Ctx<'_>, inst: &mut Instance, info: &mut [f64]) -> (f64, bool, bool) {
-    inst.t += ctx.h * ctx.n_sub as f64;
+    inst.t += ctx.sub.h * ctx.sub.n as f64;
     inst.steps += 1;
     info.fill(0.0);
     (0.0, false, inst.steps as usize >= ctx.cfg.episode_steps())

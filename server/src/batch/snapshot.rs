@@ -304,7 +304,7 @@ fn read_instance(r: &mut Reader<'_>, env: &BatchEnv, old: &Instance, started: bo
             }
             let s = TipInScenario { t0: v[0], t1: v[1], onset: v[2], zeta: v[3], omega_n: v[4] };
             s.check().map_err(|why| invalid(format!("pedal scenario: {why}")))?;
-            (Scenario::TipIn(s), PedalTransition::new(&s, 0.5 * env.h))
+            (Scenario::TipIn(s), PedalTransition::new(&s, 0.5 * env.sub.h))
         }
         1 => {
             let k = r.len(16)?;

@@ -490,3 +490,22 @@ fn a_bad_snapshot_is_an_error_and_changes_nothing() {
     env.restore(&good).unwrap();
     assert_eq!(env.snapshot(), good);
 }
+
+#[test]
+fn vector_path_gives_the_portable_bits() {
+    // The AVX2 build of the step (chosen at run time) against the baseline x86-64 build, bit for
+    // bit, over every task with and without the compensator (lash crossings and autoresets
+    // included). On a CPU without AVX2 both runs take the portable path.
+    for task in TASK_NAMES {
+        for opts in [json!({}), json!({"compensator": true, "lag_tau": 0.0})] {
+            let fast = run(task, 37, 5, 2, 120, opts.clone());
+            PORTABLE_ONLY.store(true, std::sync::atomic::Ordering::Relaxed);
+            let portable = run(task, 37, 5, 2, 120, opts.clone());
+            PORTABLE_ONLY.store(false, std::sync::atomic::Ordering::Relaxed);
+            let bits = |(o, r): &(Vec<f32>, Vec<f64>)| {
+                (o.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), r.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+            };
+            assert!(bits(&fast) == bits(&portable), "{task} {opts}: the vector path changed the results");
+        }
+    }
+}

@@ -58,7 +58,7 @@ impl ModePropagator {
 
     /// The state after the interval, starting from `x` under held `te`; `drag` is the drag factor
     /// `½ Cd ρ A rw³`.
-    #[inline]
+    #[inline(always)]
     pub fn apply(&self, drag: f64, x: &State, te: f64) -> State {
         let w = idx::WHEEL_SPEED;
         let tl0 = drag * x[w] * x[w].abs();
@@ -159,7 +159,7 @@ impl PiecewiseExact {
     }
 
     /// One substep of length `hs` from `x`, with `full` giving the propagator over `hs` per mode.
-    #[inline]
+    #[inline(always)]
     fn substep(&self, x: &mut State, hs: f64, te: f64, full: &mut Propagators<'_>) {
         let drag = self.model.drag_coefficient();
         let mut mode = self.model.mode_of(x);
@@ -430,7 +430,7 @@ impl Propagators<'_> {
 impl PiecewiseExact {
     /// One substep of the integrator's own length `h` (the batch engine's inner loop: no
     /// substep count, no table lookup indirection).
-    #[inline]
+    #[inline(always)]
     pub fn substep_own(&self, x: &mut State, te: f64) {
         if x.iter().all(|v| v.is_finite()) {
             self.substep(x, self.h, te, &mut Propagators { fixed: Some(&self.table), dt: self.h, cache: Vec::new() });
