@@ -37,7 +37,7 @@ pub const INFO_LEN: usize = INFO_FIELDS.len();
 /// Largest batch accepted.
 pub const MAX_ENVS: usize = 1 << 24;
 /// Batches smaller than this run on the calling thread (no thread wake-ups for tiny batches).
-const MIN_PARALLEL: usize = 64;
+const MIN_PARALLEL: usize = 128;
 /// Jobs a step is split into per worker thread: enough for work stealing to even out instances
 /// that cost more (mode switches), few enough that scheduling stays small against the work.
 const JOBS_PER_THREAD: usize = 8;
@@ -157,10 +157,12 @@ struct Ctx<'a> {
     sub: &'a Substeps,
 }
 
-/// The substep grid of a batch and the factors it makes constant for the batch (computed once
+/// The time grid of a batch and the factors it makes constant for the batch (computed once
 /// instead of per instance and period).
 #[derive(Clone, Debug)]
 struct Substeps {
+    /// Control periods per episode.
+    episode_steps: usize,
     /// Integration substeps per control period and their length [s].
     n: usize,
     h: f64,
@@ -181,6 +183,7 @@ impl Substeps {
         let lag = cfg.lag_tau;
         let factor = |t: f64| if lag > 0.0 { (-t / lag).exp() } else { 0.0 };
         Self {
+            episode_steps: cfg.episode_steps(),
             n,
             h,
             lag_decay: (0..n).map(|k| factor((k as f64 + 0.5) * h)).collect(),
@@ -726,7 +729,7 @@ fn step_instance(
     };
     inst.t += period;
     inst.steps += 1;
-    let truncated = inst.steps as usize >= cfg.episode_steps();
+    let truncated = inst.steps as usize >= sub.episode_steps;
     let torque_rate_sq = (cmd - inst.prev_cmd).powi(2);
     inst.prev_cmd = cmd;
     let (track_error_sq, jerk_rms_sq) = (e_sq / period, j_sq / period);
@@ -766,7 +769,7 @@ fn noop_step(ctx: &Ctx<'_>, inst: &mut Instance, info: &mut [f64]) -> (f64, bool
     inst.t += ctx.sub.h * ctx.sub.n as f64;
     inst.steps += 1;
     info.fill(0.0);
-    (0.0, false, inst.steps as usize >= ctx.cfg.episode_steps())
+    (0.0, false, inst.steps as usize >= ctx.sub.episode_steps)
 }
 
 /// Writes the observation of the current instant (measured channels with noise), clipped into
