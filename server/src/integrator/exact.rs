@@ -414,12 +414,19 @@ struct Propagators<'a> {
 }
 
 impl Propagators<'_> {
-    #[inline]
+    #[inline(always)]
     fn get(&mut self, model: &Driveline, mode: Mode) -> &ModePropagator {
-        let i = mode.index();
-        if let Some(Some(p)) = self.fixed.map(|t| &t[i]) {
+        if let Some(Some(p)) = self.fixed.map(|t| &t[mode.index()]) {
             return p;
         }
+        self.computed(model, mode)
+    }
+
+    /// The propagator over a length other than the integrator's own (kept out of line so the
+    /// table lookup above inlines into the batch's substep).
+    #[inline(never)]
+    fn computed(&mut self, model: &Driveline, mode: Mode) -> &ModePropagator {
+        let i = mode.index();
         if self.cache.is_empty() {
             self.cache.resize(Mode::COUNT, None);
         }
