@@ -163,9 +163,10 @@ struct Ctx<'a> {
 struct Substeps {
     /// Control periods per episode.
     episode_steps: usize,
-    /// Integration substeps per control period and their length [s].
+    /// Integration substeps per control period, their length and the period they make [s].
     n: usize,
     h: f64,
+    period: f64,
     /// Actuator lag factors `e^{−(k+½)h/τ}` at the substep midpoints, and `e^{−period/τ}`.
     lag_decay: Vec<f64>,
     period_decay: f64,
@@ -180,14 +181,16 @@ impl Substeps {
     fn new(cfg: &TaskConfig, rigid: &RigidDriveline) -> Self {
         let n = crate::integrator::substeps(cfg.control_period, cfg.substep);
         let h = cfg.control_period / n as f64;
+        let period = h * n as f64;
         let lag = cfg.lag_tau;
         let factor = |t: f64| if lag > 0.0 { (-t / lag).exp() } else { 0.0 };
         Self {
             episode_steps: cfg.episode_steps(),
             n,
             h,
+            period,
             lag_decay: (0..n).map(|k| factor((k as f64 + 0.5) * h)).collect(),
-            period_decay: factor(h * n as f64),
+            period_decay: factor(period),
             decay_half: factor(0.5 * h),
             decay: factor(h),
             rigid: rigid.step(h),
@@ -679,8 +682,8 @@ fn step_instance(
         Scenario::TipIn(s) => Some(s.sampler(&inst.pedal, inst.t)),
         Scenario::Speed(_) => None,
     };
-    // TipIn: the rigid reference's step over one substep (made once per control period).
-    // The nominal rigid step is made once per batch; randomised instances make their own.
+    // TipIn: the rigid reference's step over one substep, the batch's for the nominal plant
+    // (randomised instances make their own).
     let rigid = pedal.as_ref().map(|_| if inst.model.is_none() { sub.rigid } else { inst.rigid.step(h) });
     let start = model.outputs(x);
     let mut demand = pedal.as_ref().map_or(0.0, |p| p.value());
@@ -688,7 +691,6 @@ fn step_instance(
     let mut j_prev = start.jerk;
     let (mut e_sq, mut j_sq, mut j_peak) = (0.0, 0.0, j_prev.abs());
     let mut end = start;
-    let (decay_half, decay) = (sub.decay_half, sub.decay);
     let mut te_now = te0;
     for k in 0..n_sub {
         if let Some(c) = ctx.comp {
@@ -696,9 +698,9 @@ fn step_instance(
             // lag: it asks for the torque that brings the lagged engine torque to its demand within
             // the substep (within the limits); its internal model is driven by what the engine gives.
             let demand = c.torque(&inst.comp, applied);
-            let ask = if lag > 0.0 { c.clip((demand - te_now * decay) / (1.0 - decay)) } else { demand };
-            let te = ask + (te_now - ask) * decay_half;
-            te_now = ask + (te_now - ask) * decay;
+            let ask = if lag > 0.0 { c.clip((demand - te_now * sub.decay) / (1.0 - sub.decay)) } else { demand };
+            let te = ask + (te_now - ask) * sub.decay_half;
+            te_now = ask + (te_now - ask) * sub.decay;
             integ.substep_own(x, te);
             c.advance(&mut inst.comp, h, applied, te);
         } else {
@@ -719,7 +721,7 @@ fn step_instance(
         e_prev = e;
         j_prev = end.jerk;
     }
-    let period = h * n_sub as f64;
+    let period = sub.period;
     inst.te = if ctx.comp.is_some() {
         te_now
     } else if lag > 0.0 {
@@ -766,7 +768,7 @@ fn step_instance(
 /// The `noop_model` step: only the episode clock moves (what is left is the framework's cost).
 #[inline]
 fn noop_step(ctx: &Ctx<'_>, inst: &mut Instance, info: &mut [f64]) -> (f64, bool, bool) {
-    inst.t += ctx.sub.h * ctx.sub.n as f64;
+    inst.t += ctx.sub.period;
     inst.steps += 1;
     info.fill(0.0);
     (0.0, false, inst.steps as usize >= ctx.sub.episode_steps)
