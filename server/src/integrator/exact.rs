@@ -238,8 +238,12 @@ impl PiecewiseExact {
             if law.region(g1) == region && d0 * d1 >= 0.0 {
                 continue;
             }
+            let hull = HermiteHull::new(g0, d0, g1, d1);
             for dir in [1.0, -1.0] {
                 let Some(boundary) = law.exit_boundary(region, dir) else { continue };
+                if hull.clear_of(boundary, dir) {
+                    continue;
+                }
                 // q > 0 means "beyond the boundary", i.e. outside `region`.
                 let q = |s: f64| dir * (hermite(g0, d0, g1, d1, s) - boundary);
                 let Some(s) = first_positive(q) else { continue };
@@ -377,6 +381,34 @@ fn hermite(g0: f64, d0: f64, g1: f64, d1: f64, s: f64) -> f64 {
     let s2 = s * s;
     let s3 = s2 * s;
     (2.0 * s3 - 3.0 * s2 + 1.0) * g0 + (s3 - 2.0 * s2 + s) * d0 + (-2.0 * s3 + 3.0 * s2) * g1 + (s3 - s2) * d1
+}
+
+/// Bounds of the cubic Hermite interpolant on [0, 1]: the hull of its Bernstein control points
+/// `g0, g0 + d0/3, g1 − d1/3, g1`, which contains the curve. Most slow-path checks are a twist
+/// whose rate changed sign far from any boundary; the hull rules those out without the scan.
+struct HermiteHull {
+    lo: f64,
+    hi: f64,
+    /// Above the rounding of [`hermite`] at any sample (about 20 ulp of the data's size).
+    margin: f64,
+}
+
+impl HermiteHull {
+    fn new(g0: f64, d0: f64, g1: f64, d1: f64) -> Self {
+        let (b1, b2) = (g0 + d0 / 3.0, g1 - d1 / 3.0);
+        Self {
+            lo: g0.min(g1).min(b1).min(b2),
+            hi: g0.max(g1).max(b1).max(b2),
+            margin: 1e-13 * (g0.abs() + g1.abs() + d0.abs() + d1.abs()),
+        }
+    }
+
+    /// The interpolant stays on the near side of `boundary` when moving in direction `dir`, so
+    /// [`first_positive`] would find no sample beyond it (false for NaN data: scan then).
+    #[inline]
+    fn clear_of(&self, boundary: f64, dir: f64) -> bool {
+        if dir > 0.0 { self.hi + self.margin < boundary } else { self.lo - self.margin > boundary }
+    }
 }
 
 /// The first s in (0, 1] where `q(s) > 0`, taking s = 0 as inside; found by sampling then bisection
@@ -529,6 +561,30 @@ mod tests {
         for s in [0.1, 0.5, 0.77] {
             assert!((hermite(f(0.0), df(0.0), f(1.0), df(1.0), s) - f(s)).abs() < 1e-14);
         }
+    }
+
+    #[test]
+    fn hermite_hull_never_hides_a_crossing() {
+        // Random data near a boundary: whenever the hull says clear, the scan finds nothing (with
+        // the endpoints alone in place of the hull, this finds crossings it would hide).
+        let mut rng = crate::rng::Rng::new(5);
+        let mut cleared = 0;
+        for _ in 0..200_000 {
+            let (g0, g1) = (rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+            let (d0, d1) = (rng.range(-3.0, 3.0), rng.range(-3.0, 3.0));
+            let hull = HermiteHull::new(g0, d0, g1, d1);
+            for (boundary, dir) in [(rng.range(0.5, 2.0), 1.0), (rng.range(-2.0, -0.5), -1.0)] {
+                if hull.clear_of(boundary, dir) {
+                    cleared += 1;
+                    let q = |s: f64| dir * (hermite(g0, d0, g1, d1, s) - boundary);
+                    assert!(first_positive(q).is_none(), "hull cleared a crossing: {g0} {d0} {g1} {d1} {boundary}");
+                }
+            }
+        }
+        // It rules out most cases (the point of it).
+        assert!(cleared > 200_000, "cleared {cleared} of 400000");
+        let nan = HermiteHull::new(f64::NAN, 0.0, 0.0, 0.0);
+        assert!(!nan.clear_of(1.0, 1.0) && !nan.clear_of(-1.0, -1.0));
     }
 
     #[test]
