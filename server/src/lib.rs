@@ -9,6 +9,7 @@
 pub mod batch;
 pub mod cases;
 pub mod compensator;
+mod cpu;
 pub mod error;
 pub mod ident;
 pub mod input;

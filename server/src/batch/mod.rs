@@ -468,9 +468,6 @@ fn store_state(state: &mut [f64], i: usize, x: &State) {
     }
 }
 
-/// Tests set this to run the portable path on a CPU with AVX2 (both must give the same bits).
-pub(crate) static PORTABLE_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
 /// One worker's share of a step: whole blocks of instances and the matching output rows.
 struct Job<'a> {
     state: &'a mut [f64],
@@ -491,7 +488,7 @@ impl Job<'_> {
     /// built for baseline x86-64; the results are the same bits either way, as nothing is fused).
     fn run(&mut self, ctx: &Ctx<'_>) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && !PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
+        if crate::cpu::avx2() {
             // SAFETY: the CPU has AVX2 (checked just above).
             return unsafe { self.run_avx2(ctx) };
         }

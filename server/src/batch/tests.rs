@@ -499,9 +499,9 @@ fn vector_path_gives_the_portable_bits() {
     for task in TASK_NAMES {
         for opts in [json!({}), json!({"compensator": true, "lag_tau": 0.0})] {
             let fast = run(task, 37, 5, 2, 120, opts.clone());
-            PORTABLE_ONLY.store(true, std::sync::atomic::Ordering::Relaxed);
+            crate::cpu::PORTABLE_ONLY.store(true, std::sync::atomic::Ordering::Relaxed);
             let portable = run(task, 37, 5, 2, 120, opts.clone());
-            PORTABLE_ONLY.store(false, std::sync::atomic::Ordering::Relaxed);
+            crate::cpu::PORTABLE_ONLY.store(false, std::sync::atomic::Ordering::Relaxed);
             let bits = |(o, r): &(Vec<f32>, Vec<f64>)| {
                 (o.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), r.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
             };

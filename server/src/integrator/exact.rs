@@ -299,8 +299,25 @@ type Aug = SMatrix<f64, 10, 10>;
 /// `e^m` by scaling and squaring with the [7/7] Padé approximant (Higham 2005: for
 /// `‖m/2ˢ‖₁ ≤ 0.95` its backward error is below the unit roundoff). Cheaper than the generic
 /// `exp` (no norm estimation of matrix powers, a lower degree) for these small balanced matrices;
-/// a test holds it to the generic one.
+/// a test holds it to the generic one. Located switches make two of these each, so the AVX2
+/// build is taken where the CPU has it (same bits).
 fn expm(m: &Aug) -> Aug {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::avx2() {
+        // SAFETY: the CPU has AVX2 (checked by `avx2`).
+        return unsafe { expm_avx2(m) };
+    }
+    expm_portable(m)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn expm_avx2(m: &Aug) -> Aug {
+    expm_portable(m)
+}
+
+#[inline(always)]
+fn expm_portable(m: &Aug) -> Aug {
     const THETA: f64 = 0.95;
     const B: [f64; 8] = [17_297_280.0, 8_648_640.0, 1_995_840.0, 277_200.0, 25_200.0, 1_512.0, 56.0, 1.0];
     let norm = (0..10).map(|j| m.column(j).abs().sum()).fold(0.0, f64::max);
@@ -309,20 +326,41 @@ fn expm(m: &Aug) -> Aug {
     }
     let s = if norm > THETA { (norm / THETA).log2().ceil() as i32 } else { 0 };
     let a = m * 2f64.powi(-s);
-    let a2 = a * a;
-    let a4 = a2 * a2;
-    let a6 = a4 * a2;
+    let a2 = mul(&a, &a);
+    let a4 = mul(&a2, &a2);
+    let a6 = mul(&a4, &a2);
     let id = Aug::identity();
-    let u = a * (a6 * B[7] + a4 * B[5] + a2 * B[3] + id * B[1]);
+    let u = mul(&a, &(a6 * B[7] + a4 * B[5] + a2 * B[3] + id * B[1]));
     let v = a6 * B[6] + a4 * B[4] + a2 * B[2] + id * B[0];
     let mut r = match (v - u).lu().solve(&(v + u)) {
         Some(r) => r,
         None => return m.exp(),
     };
     for _ in 0..s {
-        r = r * r;
+        r = mul(&r, &r);
     }
     r
+}
+
+/// `a · b`, in nalgebra's order of operations (column by column, `c = a₀ b₀ⱼ`, then
+/// `c = aₖ bₖⱼ + c`), so the same bits as its `*`; inlined, so that it takes the caller's vector
+/// width (nalgebra's generic product is a call compiled for baseline x86-64).
+#[inline(always)]
+fn mul(a: &Aug, b: &Aug) -> Aug {
+    const N: usize = 10;
+    let (a, b) = (a.as_slice(), b.as_slice());
+    let mut c = [0.0f64; N * N];
+    for (cj, bj) in c.chunks_exact_mut(N).zip(b.chunks_exact(N)) {
+        for (ci, &ai) in cj.iter_mut().zip(&a[..N]) {
+            *ci = ai * bj[0];
+        }
+        for (ak, &bkj) in a.chunks_exact(N).zip(bj).skip(1) {
+            for (ci, &aik) in cj.iter_mut().zip(ak) {
+                *ci = aik * bkj + *ci;
+            }
+        }
+    }
+    Aug::from_column_slice(&c)
 }
 
 /// Short moves of the state inside one mode by the Taylor series of the affine flow:
@@ -547,6 +585,40 @@ mod tests {
                         }
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn product_has_nalgebras_bits() {
+        let mut rng = crate::rng::Rng::new(11);
+        for _ in 0..200 {
+            let a = Aug::from_fn(|_, _| rng.range(-1.0, 1.0) * 10f64.powf(rng.range(-6.0, 6.0)));
+            let b = Aug::from_fn(|_, _| rng.range(-1.0, 1.0) * 10f64.powf(rng.range(-6.0, 6.0)));
+            let (ours, theirs) = (mul(&a, &b), a * b);
+            assert!(ours.iter().zip(theirs.iter()).all(|(x, y)| x.to_bits() == y.to_bits()));
+        }
+    }
+
+    #[test]
+    fn exponential_builds_give_the_same_bits() {
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Nonlinear).unwrap();
+        for mode in m.modes() {
+            for dt in [3.3e-5, 4e-4, 1e-3, 1e-2] {
+                let fast = ModePropagator::new(&m, mode, dt);
+                crate::cpu::PORTABLE_ONLY.store(true, std::sync::atomic::Ordering::Relaxed);
+                let portable = ModePropagator::new(&m, mode, dt);
+                crate::cpu::PORTABLE_ONLY.store(false, std::sync::atomic::Ordering::Relaxed);
+                let bits = |p: &ModePropagator| {
+                    p.phi
+                        .iter()
+                        .chain(p.gc.iter())
+                        .chain(p.gb.iter())
+                        .chain(p.gd.iter())
+                        .map(|v| v.to_bits())
+                        .collect::<Vec<_>>()
+                };
+                assert_eq!(bits(&fast), bits(&portable), "{mode:?} {dt}");
             }
         }
     }
