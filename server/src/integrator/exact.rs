@@ -343,7 +343,7 @@ fn expm_portable(m: &Aug) -> Aug {
 }
 
 /// `a · b`, in nalgebra's order of operations (column by column, `c = a₀ b₀ⱼ`, then
-/// `c = aₖ bₖⱼ + c`), so the same bits as its `*`; inlined, so that it takes the caller's vector
+/// `c += aₖ bₖⱼ`; addition commutes exactly), so the same bits as its `*`; inlined, so that it takes the caller's vector
 /// width (nalgebra's generic product is a call compiled for baseline x86-64).
 #[inline(always)]
 fn mul(a: &Aug, b: &Aug) -> Aug {
@@ -356,7 +356,7 @@ fn mul(a: &Aug, b: &Aug) -> Aug {
         }
         for (ak, &bkj) in a.chunks_exact(N).zip(bj).skip(1) {
             for (ci, &aik) in cj.iter_mut().zip(ak) {
-                *ci = aik * bkj + *ci;
+                *ci += aik * bkj;
             }
         }
     }
