@@ -342,8 +342,8 @@ fn expm_portable(m: &Aug) -> Aug {
     r
 }
 
-/// `a · b`, in nalgebra's order of operations (column by column, `c = a₀ b₀ⱼ`, then
-/// `c += aₖ bₖⱼ`; addition commutes exactly), so the same bits as its `*`; inlined, so that it takes the caller's vector
+/// `a · b` in nalgebra's order of operations (column by column, `c = a₀ b₀ⱼ`, then
+/// `c += aₖ bₖⱼ`), so the same bits as its `*`; inlined, so that it takes the caller's vector
 /// width (nalgebra's generic product is a call compiled for baseline x86-64).
 #[inline(always)]
 fn mul(a: &Aug, b: &Aug) -> Aug {
