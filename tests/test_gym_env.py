@@ -115,6 +115,32 @@ def test_thread_count_does_not_change_results() -> None:
     np.testing.assert_array_equal(results[0][1], results[1][1])
 
 
+def test_returned_arrays_never_change_and_are_recycled_once_dropped() -> None:
+    # The extension writes a step's outputs into arrays of earlier steps that nothing refers to
+    # any more; anything still held (a result, a view of one, a tensor-like buffer export) stays
+    # as it was returned.
+    venv = DrivelineVectorEnv("TipIn-v0", 64, episode_seconds=0.05)
+    obs, _ = venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    held = []
+    for k in range(40):
+        obs, rew, term, trunc, info = venv.step(rng.uniform(-1, 1, (64, 1)))
+        if k % 7 == 0:
+            kept = (obs, rew, term, trunc, info["jerk_rms_sq"], memoryview(info["engine_torque"]))
+            held.append((kept, [np.array(a, copy=True) for a in kept]))
+    for kept, copies in held:
+        for a, c in zip(kept, copies, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), c)
+    # Dropped results are reused: the batch's raw step returns arrays it returned before.
+    batch = venv._batch
+    seen = set()
+    for _ in range(6):
+        out = batch.step(np.zeros(64, dtype=np.float32))
+        seen.add(out[0].__array_interface__["data"][0])
+        del out
+    assert len(seen) <= 3, "dropped output arrays were not written again"
+
+
 def test_next_step_autoreset() -> None:
     venv = DrivelineVectorEnv("TipIn-v0", 2, episode_seconds=0.03)
     venv.reset(seed=0)

@@ -7,15 +7,15 @@
 
 mod error;
 
-use driveline::batch::{BatchEnv, INFO_LEN, StepBuffers};
+use driveline::batch::{BatchEnv, INFO_LEN, StepBuffers, StepOut};
 use driveline::input::InputProfile;
 use driveline::integrator::Scheme;
 use driveline::model::{ModelKind, NX};
 use driveline::params::DrivelineParams;
 use driveline::sim::{COLUMNS, SimConfig};
-use driveline::tasks::{INFO_FIELDS, TASK_NAMES, TaskConfig, spec_json};
+use driveline::tasks::{AutoresetMode, INFO_FIELDS, TASK_NAMES, TaskConfig, spec_json};
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, ToPyArray};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, ToPyArray};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -33,6 +33,59 @@ struct PyBatchEnv {
     inner: BatchEnv,
     /// Reused output buffers of `step1`.
     single: StepBuffers,
+    /// Output arrays of `step`, written again once Python has let go of them.
+    outputs: StepArrays,
+}
+
+/// Arrays that earlier calls handed to Python, written again by a later call once nothing but
+/// this pool refers to them (reference count 1). A step then allocates nothing and writes into
+/// memory that is already mapped and warm. An array still referenced anywhere (a variable, a
+/// view such as an info column, a buffer export, a tensor made from it) is never reused, so no
+/// caller ever sees an array it holds change.
+struct Recycled<T> {
+    arrays: Vec<Py<T>>,
+}
+
+impl<T> Default for Recycled<T> {
+    fn default() -> Self {
+        Self { arrays: Vec::new() }
+    }
+}
+
+impl<T> Recycled<T> {
+    /// Arrays kept per kind: the caller's current and previous results, and one to write.
+    const KEEP: usize = 3;
+
+    /// An array that only this pool refers to, or a new one from `make` (then kept).
+    fn take<'py>(&mut self, py: Python<'py>, make: impl FnOnce() -> Bound<'py, T>) -> Bound<'py, T> {
+        if let Some(free) = self.arrays.iter().find(|a| references(a) == 1) {
+            return free.bind(py).clone();
+        }
+        let new = make();
+        if self.arrays.len() >= Self::KEEP {
+            // Let go of one the caller still holds (it stays alive with the caller), else the oldest.
+            let i = self.arrays.iter().position(|a| references(a) > 1).unwrap_or(0);
+            self.arrays.remove(i);
+        }
+        self.arrays.push(new.clone().unbind());
+        new
+    }
+}
+
+/// The references to `a`, this pool's included (read with the GIL held, which `take`'s `py` proves).
+fn references<T>(a: &Py<T>) -> isize {
+    // SAFETY: `a` is a live object (the pool holds a reference to it).
+    unsafe { pyo3::ffi::Py_REFCNT(a.as_ptr()) }
+}
+
+/// The recycled output arrays of [`PyBatchEnv::step`], one pool per output.
+#[derive(Default)]
+struct StepArrays {
+    obs: Recycled<PyArray2<f32>>,
+    reward: Recycled<PyArray1<f64>>,
+    terminated: Recycled<PyArray1<bool>>,
+    truncated: Recycled<PyArray1<bool>>,
+    info: Recycled<PyArray2<f64>>,
 }
 
 type Step1Result<'py> = (Bound<'py, PyArray1<f32>>, f64, bool, bool, Vec<f64>);
@@ -53,7 +106,7 @@ impl PyBatchEnv {
     fn new(task: &str, num_envs: usize, seed: Option<u64>, config: &str, threads: Option<usize>) -> PyResult<Self> {
         let options = parse_json("config", config)?;
         let inner = BatchEnv::new(task, num_envs, seed, &options, threads).map_err(env_err)?;
-        Ok(Self { inner, single: StepBuffers::default() })
+        Ok(Self { inner, single: StepBuffers::default(), outputs: StepArrays::default() })
     }
 
     /// Resets the masked instances (all if `mask` is None), reseeding them from `seeds` if given;
@@ -80,20 +133,33 @@ impl PyBatchEnv {
     fn step<'py>(&mut self, py: Python<'py>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
         let (n, d) = (self.inner.num_envs(), self.inner.obs_dim());
         let actions = actions.as_slice()?;
+        let out = &mut self.outputs;
+        let obs = out.obs.take(py, || PyArray2::zeros(py, [n, d], false));
+        let reward = out.reward.take(py, || PyArray1::zeros(py, n, false));
+        let terminated = out.terminated.take(py, || PyArray1::zeros(py, n, false));
+        let truncated = out.truncated.take(py, || PyArray1::zeros(py, n, false));
+        let info = out.info.take(py, || PyArray2::zeros(py, [n, INFO_LEN], false));
+        // Same-step autoreset writes only the rows of the instances that ended: fresh zeroed arrays.
+        let same_step = self.inner.config().autoreset_mode == AutoresetMode::SameStep;
+        let mut final_obs = if same_step { vec![0.0f32; n * d] } else { Vec::new() };
+        let mut final_mask = if same_step { vec![false; n] } else { Vec::new() };
         let env = &mut self.inner;
-        let mut b = StepBuffers::for_env(env);
-        py.detach(|| env.step(actions, b.out())).map_err(env_err)?;
-        let same_step = !b.final_mask.is_empty();
-        let finals =
-            if same_step { Some((to_2d(py, b.final_obs, n, d)?, b.final_mask.into_pyarray(py))) } else { None };
-        Ok((
-            to_2d(py, b.obs, n, d)?,
-            b.reward.into_pyarray(py),
-            b.terminated.into_pyarray(py),
-            b.truncated.into_pyarray(py),
-            to_2d(py, b.info, n, INFO_LEN)?,
-            finals,
-        ))
+        // SAFETY: each array is new or held by its pool alone (see `Recycled::take`), C-contiguous
+        // and of the step's shape, and no other borrow of it exists, so nothing else reads or
+        // writes it while the step does. The step writes every element of these five.
+        let buffers = unsafe {
+            StepOut {
+                obs: obs.as_slice_mut()?,
+                reward: reward.as_slice_mut()?,
+                terminated: terminated.as_slice_mut()?,
+                truncated: truncated.as_slice_mut()?,
+                info: info.as_slice_mut()?,
+                final_obs: same_step.then_some((&mut final_obs[..], &mut final_mask[..])),
+            }
+        };
+        py.detach(|| env.step(actions, buffers)).map_err(env_err)?;
+        let finals = if same_step { Some((to_2d(py, final_obs, n, d)?, final_mask.into_pyarray(py))) } else { None };
+        Ok((obs, reward, terminated, truncated, info, finals))
     }
 
     /// Steps a batch of one instance with the scalar `action`; returns (obs[obs_dim], reward,

@@ -509,3 +509,44 @@ fn vector_path_gives_the_portable_bits() {
         }
     }
 }
+
+#[test]
+fn step_writes_every_output_element() {
+    // Front ends may hand the step buffers that still hold an earlier step's values (the Python
+    // extension recycles its arrays): every element of obs, reward, flags and info must be
+    // written by every step, whatever the path (physics, no-op model, autoreset, divergence).
+    let cases = [
+        ("TipIn-v0", json!({"episode_seconds": 0.05})),
+        ("TipInRobust-v0", json!({"episode_seconds": 0.05, "compensator": true})),
+        ("SpeedTracking-v0", json!({"episode_seconds": 0.05})),
+        ("TipIn-v0", json!({"episode_seconds": 0.05, "noop_model": true})),
+        ("TipIn-v0", json!({"params": {"Ks": 1e9}})),
+    ];
+    for (task, opts) in cases {
+        let mut env = BatchEnv::new(task, 40, Some(3), &opts, Some(2)).unwrap();
+        let mut clean = StepBuffers::for_env(&env);
+        env.reset(None, None, &mut clean.obs).unwrap();
+        let mut twin = BatchEnv::new(task, 40, Some(3), &opts, Some(2)).unwrap();
+        twin.reset(None, None, &mut clean.obs.clone()).unwrap();
+        let mut rng = crate::rng::Rng::new(4);
+        for _ in 0..12 {
+            let a: Vec<f32> = (0..40).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+            let mut fresh = StepBuffers::for_env(&env);
+            env.step(&a, fresh.out()).unwrap();
+            let mut stale = StepBuffers::for_env(&twin);
+            stale.obs.fill(f32::NAN);
+            stale.reward.fill(f64::NAN);
+            stale.terminated.fill(true);
+            stale.truncated.fill(true);
+            stale.info.fill(f64::NAN);
+            twin.step(&a, stale.out()).unwrap();
+            let bits = |b: &StepBuffers| {
+                let f = b.obs.iter().map(|v| u64::from(v.to_bits()));
+                let g = b.reward.iter().chain(&b.info).map(|v| v.to_bits());
+                let flags = b.terminated.iter().chain(&b.truncated).map(|&v| u64::from(v));
+                f.chain(g).chain(flags).collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&fresh), bits(&stale), "{task} {opts}: an output element was left unwritten");
+        }
+    }
+}
