@@ -854,6 +854,8 @@ fn noop_step(ctx: &Ctx<'_>, inst: &mut Instance, info: &mut [f64]) -> (f64, bool
 
 /// Writes the observation of the current instant (measured channels with noise), clipped into
 /// the channel bounds; `demand` is the TipIn driver's demand now (unused for SpeedTracking).
+/// Inlined, so that the step builds it with the step's vector width.
+#[inline(always)]
 fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64, demand: f64, obs: &mut [f32]) {
     let cfg = ctx.cfg;
     let t = inst.t;
