@@ -588,10 +588,16 @@ fn info_dicts<'py>(
         return Err(PyValueError::new_err(format!("info has {} columns for {} names", view.ncols(), names.len())));
     }
     let keys: Vec<_> = names.iter().map(|n| pyo3::types::PyString::intern(py, n)).collect();
+    // Every row's dict is a copy of one holding all the keys: a copy clones the key table at
+    // its final size, so filling in the values neither rehashes nor grows it.
+    let template = PyDict::new(py);
+    for k in &keys {
+        template.set_item(k, py.None())?;
+    }
     view.rows()
         .into_iter()
         .map(|row| {
-            let d = PyDict::new(py);
+            let d = template.copy()?;
             for (k, v) in keys.iter().zip(row.iter()) {
                 d.set_item(k, *v)?;
             }
