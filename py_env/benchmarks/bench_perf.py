@@ -205,8 +205,11 @@ def main() -> int:
         1e9 / noop <= 50,
     )
     for n in (16, 64, 1024, 4096):
-        # Best of three interleaved runs each: the ratio of two noisy rates is noisier still.
-        runs = [(vector_rate(n, t / 2, threads=1), vector_rate(n, t / 2, threads=2)) for _ in range(3)]
+        # Best of interleaved runs each: the ratio of two noisy rates is noisier still. Below the
+        # engine's parallel threshold both run the same code on the calling thread, so their ratio
+        # is pure noise: more, shorter runs there.
+        reps, each = (3, t / 2) if n >= 1024 else (7, t / 4)
+        runs = [(vector_rate(n, each, threads=1), vector_rate(n, each, threads=2)) for _ in range(reps)]
         one, two = max(r[0] for r in runs), max(r[1] for r in runs)
         target = "≥ 1.8×" if n >= 1024 else "no loss (≥ 0.95×)"
         ok = two / one >= (1.8 if n >= 1024 else 0.95)
