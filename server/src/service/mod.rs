@@ -46,6 +46,19 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, Status> + Sen
     tokio::task::spawn_blocking(f).await.map_err(|e| Status::internal(format!("worker failed: {e}")))?
 }
 
+/// Batches up to this size are stepped on the async worker itself: their step takes tens of µs,
+/// less than handing it to the blocking pool and back (two thread wake-ups).
+const INLINE_STEP_ENVS: usize = 64;
+
+/// One step of a batch, on the blocking pool unless the batch is small.
+async fn step_on_worker(registry: Arc<Registry>, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
+    if registry.get(&req.batch_id).is_ok_and(|e| e.num_envs <= INLINE_STEP_ENVS) {
+        step_batch(&registry, req)
+    } else {
+        blocking(move || step_batch(&registry, req)).await
+    }
+}
+
 /// One step of a batch (shared by `Step` and `StepStream`).
 fn step_batch(registry: &Registry, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
     let entry = registry.get(&req.batch_id)?;
@@ -118,9 +131,7 @@ impl DrivelineEnv for DrivelineService {
     }
 
     async fn step(&self, req: Request<pb::StepRequest>) -> Result<Response<pb::StepResponse>, Status> {
-        let registry = self.registry.clone();
-        let req = req.into_inner();
-        Ok(Response::new(blocking(move || step_batch(&registry, req)).await?))
+        Ok(Response::new(step_on_worker(self.registry.clone(), req.into_inner()).await?))
     }
 
     type StepStreamStream = StepStreamOut;
@@ -135,10 +146,7 @@ impl DrivelineEnv for DrivelineService {
             while let Some(msg) = inbound.next().await {
                 let result = match msg {
                     Ok(m) => match m.step {
-                        Some(step) => {
-                            let registry = registry.clone();
-                            blocking(move || step_batch(&registry, step)).await
-                        }
+                        Some(step) => step_on_worker(registry.clone(), step).await,
                         None => Err(Status::invalid_argument("step: missing")),
                     },
                     Err(status) => Err(status),
