@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from driveline_agents import benchmark
+from driveline_agents import benchmark, ray_utils
 
 #: A tiny PPO iteration: fragments of 32 steps, one epoch, and episodes of 0.2 s (20 steps, from
 #: env_config) so that every instance ends one within the steps it samples.
@@ -86,7 +86,7 @@ def test_rllib_env_runners_each_on_their_own_server(make_server) -> None:
     servers = [make_server("--idle-timeout", "60"), make_server("--idle-timeout", "60")]
     backends = [f"grpc://{s.address}" for s in servers]
     cfg = rllib.ppo_config("TipIn-v0", env_runners=2, envs_per_runner=4, backends=backends, **TINY_PPO)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    ray_utils.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
         algo = cfg.build_algo()
         try:
@@ -99,3 +99,23 @@ def test_rllib_env_runners_each_on_their_own_server(make_server) -> None:
             algo.stop()
     finally:
         ray.shutdown()
+
+
+def test_local_start_is_retried_once_when_the_raylet_misses_its_wait(monkeypatch) -> None:
+    # Ray's fixed 30 s wait for its raylet cannot be provoked on purpose: the retry is checked
+    # against ray.init raising that error once (then anything else is passed on).
+    calls = []
+    failures = [Exception("The current node timed out during startup. This could happen ..."), None]
+
+    def flaky_init(**kwargs):
+        calls.append(kwargs)
+        failure = failures.pop(0) if failures else RuntimeError("another failure")
+        if failure is not None:
+            raise failure
+
+    monkeypatch.setattr(ray, "init", flaky_init)
+    monkeypatch.setattr(ray, "shutdown", lambda: calls.append("shutdown"))
+    ray_utils.init(num_cpus=1)
+    assert calls == [{"num_cpus": 1}, "shutdown", {"num_cpus": 1}]
+    with pytest.raises(RuntimeError, match="another failure"):
+        ray_utils.init(num_cpus=1)

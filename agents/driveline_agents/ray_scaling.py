@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from driveline_agents import benchmark
+from driveline_agents import benchmark, ray_utils
 
 TASKS = ["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0"]
 CONTROLLERS = ["PassThrough", "PID", "LQG", "QFT"]
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
             import ray
 
             t = time.perf_counter()
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+            ray_utils.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
             start = time.perf_counter() - t
         t = time.perf_counter()
         res = benchmark.run(

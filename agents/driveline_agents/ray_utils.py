@@ -22,6 +22,19 @@ def _ray() -> Any:
     return ray
 
 
+def init(**kwargs: Any) -> None:
+    """``ray.init(**kwargs)``, tried once more if the local node does not come up: Ray waits a
+    fixed 30 s for its raylet to register, which a loaded 2-core machine can miss."""
+    ray = _ray()
+    try:
+        ray.init(**kwargs)
+    except Exception as e:
+        if "timed out during startup" not in str(e):
+            raise
+        ray.shutdown()
+        ray.init(**kwargs)
+
+
 @contextlib.contextmanager
 def cluster(address: str, workers: int | None = None) -> Iterator[Any]:
     """Ray, connected for the block: ``"local"`` starts a cluster of ``workers`` CPUs (default: all
@@ -30,7 +43,7 @@ def cluster(address: str, workers: int | None = None) -> Iterator[Any]:
     ray = _ray()
     started = not ray.is_initialized()
     if started:
-        ray.init(
+        init(
             address=None if address == "local" else address,
             num_cpus=workers if address == "local" else None,
             include_dashboard=False,
