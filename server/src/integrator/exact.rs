@@ -427,7 +427,7 @@ fn hermite(g0: f64, d0: f64, g1: f64, d1: f64, s: f64) -> f64 {
 struct HermiteHull {
     lo: f64,
     hi: f64,
-    /// Above the rounding of [`hermite`] at any sample (about 20 ulp of the data's size).
+    /// Above the rounding of [`hermite`] at any sample (some hundreds of ulp of the data's size).
     margin: f64,
 }
 
