@@ -21,13 +21,13 @@ use thiserror::Error;
 
 use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
 use crate::integrator::{Integrator, PiecewiseExact};
-use crate::model::{Driveline, ModelKind, NX, Outputs, State, idx};
+use crate::model::{Driveline, ModelKind, NX, State, idx};
 use crate::rigid::{RigidDriveline, RigidStep};
 use crate::rng::Rng;
 use crate::steady::steady_state;
 use crate::tasks::{
-    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, PedalSampler, PedalTransition, Scenario, SpeedProfile,
-    TORQUE_LIMITS, TaskConfig, TipInScenario, channels,
+    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS,
+    TaskConfig, TipInScenario, channels,
 };
 
 /// Instances per structure-of-arrays block.
@@ -655,192 +655,111 @@ fn step_instance(
     obs: &mut [f32],
     info: &mut [f64],
 ) -> (f64, bool, bool) {
-    // The instance's own integrator (randomised parameters) is lent out for the period.
-    let own = inst.model.take();
-    let integ: &PiecewiseExact = own.as_deref().unwrap_or(ctx.shared);
+    let cfg = ctx.cfg;
+    let integ: &PiecewiseExact = inst.model.as_deref().unwrap_or(ctx.shared);
     let model = integ.model();
-    let mut period = Period::begin(ctx, inst, model, own.is_none(), x, action);
-    for k in 0..ctx.sub.n {
-        let te = period.torque(ctx, inst, k);
-        integ.substep_own(x, te);
-        period.after_substep(ctx, inst, model, x, k, te);
-    }
-    inst.model = own;
-    period.finish(ctx, inst, x, obs, info)
-}
-
-/// One control period of one instance in progress: the torque it applies, the demand and the
-/// running sums of the reward terms. The per-instance step and the lane kernel both go through
-/// it, so they give the same bits.
-struct Period {
-    cmd: f64,
-    /// The command after the delay line, and the lagged engine torque at the period's start.
-    applied: f64,
-    te0: f64,
-    /// The compensated actuator's engine torque now.
-    te_now: f64,
-    /// TipIn: the demand on the half-substep grid and the rigid reference's substep.
-    pedal: Option<PedalSampler>,
-    rigid: Option<RigidStep>,
-    demand: f64,
-    e_prev: f64,
-    j_prev: f64,
-    e_sq: f64,
-    j_sq: f64,
-    j_peak: f64,
-    end: Outputs,
-}
-
-impl Period {
-    #[inline(always)]
-    /// `model`: the instance's plant; `nominal`: it is the batch's (not randomised).
-    fn begin(ctx: &Ctx<'_>, inst: &mut Instance, model: &Driveline, nominal: bool, x: &State, action: f32) -> Self {
-        let cmd = action_to_torque(action);
-        let applied = if inst.delay.is_empty() {
-            cmd
-        } else {
-            let out = inst.delay[inst.head];
-            inst.delay[inst.head] = cmd;
-            inst.head = (inst.head + 1) % inst.delay.len();
-            out
-        };
-        // The TipIn demand on the half-substep grid (the rigid reference is advanced on the midpoints).
-        let pedal = match &inst.scenario {
-            Scenario::TipIn(s) => Some(s.sampler(&inst.pedal, inst.t)),
-            Scenario::Speed(_) => None,
-        };
-        // TipIn: the rigid reference's step over one substep, the batch's for the nominal plant
-        // (randomised instances make their own).
-        let rigid = pedal.as_ref().map(|_| if nominal { ctx.sub.rigid } else { inst.rigid.step(ctx.sub.h) });
-        let start = model.outputs(x);
-        let demand = pedal.as_ref().map_or(0.0, |p| p.value());
-        let e_prev = track_signal(ctx, &start) - reference(inst, inst.t, demand);
-        Self {
-            cmd,
-            applied,
-            te0: inst.te,
-            te_now: inst.te,
-            pedal,
-            rigid,
-            demand,
-            e_prev,
-            j_prev: start.jerk,
-            e_sq: 0.0,
-            j_sq: 0.0,
-            j_peak: start.jerk.abs(),
-            end: start,
-        }
-    }
-
-    /// The engine torque held over substep `k`: the lagged command, or the compensator's.
-    #[inline(always)]
-    fn torque(&mut self, ctx: &Ctx<'_>, inst: &Instance, k: usize) -> f64 {
-        let (sub, lag) = (ctx.sub, ctx.cfg.lag_tau);
+    let cmd = action_to_torque(action);
+    let applied = if inst.delay.is_empty() {
+        cmd
+    } else {
+        let out = inst.delay[inst.head];
+        inst.delay[inst.head] = cmd;
+        inst.head = (inst.head + 1) % inst.delay.len();
+        out
+    };
+    let (sub, h, n_sub) = (ctx.sub, ctx.sub.h, ctx.sub.n);
+    let lag = cfg.lag_tau;
+    let te0 = inst.te;
+    let track_signal = |o: &crate::model::Outputs| match cfg.task.family {
+        Family::TipIn => o.accel,
+        Family::SpeedTracking => o.vehicle_speed,
+    };
+    // The TipIn demand on the half-substep grid (the rigid reference is advanced on the midpoints).
+    let mut pedal = match &inst.scenario {
+        Scenario::TipIn(s) => Some(s.sampler(&inst.pedal, inst.t)),
+        Scenario::Speed(_) => None,
+    };
+    // TipIn: the rigid reference's step over one substep, the batch's for the nominal plant
+    // (randomised instances make their own).
+    let rigid = pedal.as_ref().map(|_| if inst.model.is_none() { sub.rigid } else { inst.rigid.step(h) });
+    let start = model.outputs(x);
+    let mut demand = pedal.as_ref().map_or(0.0, |p| p.value());
+    let mut e_prev = track_signal(&start) - reference(inst, inst.t, demand);
+    let mut j_prev = start.jerk;
+    let (mut e_sq, mut j_sq, mut j_peak) = (0.0, 0.0, j_prev.abs());
+    let mut end = start;
+    let mut te_now = te0;
+    for k in 0..n_sub {
         if let Some(c) = ctx.comp {
             // The compensator answers the command every substep. Its inverse includes the actuator
             // lag: it asks for the torque that brings the lagged engine torque to its demand within
             // the substep (within the limits); its internal model is driven by what the engine gives.
-            let demand = c.torque(&inst.comp, self.applied);
-            let ask = if lag > 0.0 { c.clip((demand - self.te_now * sub.decay) / (1.0 - sub.decay)) } else { demand };
-            let te = ask + (self.te_now - ask) * sub.decay_half;
-            self.te_now = ask + (self.te_now - ask) * sub.decay;
-            te
-        } else if lag > 0.0 {
-            self.applied + (self.te0 - self.applied) * sub.lag_decay[k]
+            let demand = c.torque(&inst.comp, applied);
+            let ask = if lag > 0.0 { c.clip((demand - te_now * sub.decay) / (1.0 - sub.decay)) } else { demand };
+            let te = ask + (te_now - ask) * sub.decay_half;
+            te_now = ask + (te_now - ask) * sub.decay;
+            integ.substep_own(x, te);
+            c.advance(&mut inst.comp, h, applied, te);
         } else {
-            self.applied
+            let te = if lag > 0.0 { applied + (te0 - applied) * sub.lag_decay[k] } else { applied };
+            integ.substep_own(x, te);
         }
-    }
-
-    /// After the plant's substep `k` under `te`: the compensator's memory, the demand, the rigid
-    /// reference, the outputs and the reward sums.
-    #[inline(always)]
-    fn after_substep(&mut self, ctx: &Ctx<'_>, inst: &mut Instance, model: &Driveline, x: &State, k: usize, te: f64) {
-        let h = ctx.sub.h;
-        if let Some(c) = ctx.comp {
-            c.advance(&mut inst.comp, h, self.applied, te);
-        }
-        if let (Some(p), Some(rigid)) = (self.pedal.as_mut(), self.rigid) {
+        if let (Some(p), Some(rigid)) = (pedal.as_mut(), rigid) {
             p.advance();
             rigid.apply(&mut inst.w_rigid, clip_torque(p.value()));
             p.advance();
-            self.demand = p.value();
+            demand = p.value();
         }
-        let end = model.outputs(x);
-        let e = track_signal(ctx, &end) - reference(inst, inst.t + (k + 1) as f64 * h, self.demand);
-        self.e_sq += 0.5 * (self.e_prev * self.e_prev + e * e) * h;
-        self.j_sq += 0.5 * (self.j_prev * self.j_prev + end.jerk * end.jerk) * h;
-        self.j_peak = self.j_peak.max(end.jerk.abs());
-        self.e_prev = e;
-        self.j_prev = end.jerk;
-        self.end = end;
+        end = model.outputs(x);
+        let e = track_signal(&end) - reference(inst, inst.t + (k + 1) as f64 * h, demand);
+        e_sq += 0.5 * (e_prev * e_prev + e * e) * h;
+        j_sq += 0.5 * (j_prev * j_prev + end.jerk * end.jerk) * h;
+        j_peak = j_peak.max(end.jerk.abs());
+        e_prev = e;
+        j_prev = end.jerk;
     }
-
-    /// Closes the period: actuator memory, clocks, reward, info row and observation; returns
-    /// (reward, terminated, truncated).
-    #[inline(always)]
-    fn finish(
-        self,
-        ctx: &Ctx<'_>,
-        inst: &mut Instance,
-        x: &mut State,
-        obs: &mut [f32],
-        info: &mut [f64],
-    ) -> (f64, bool, bool) {
-        let (cfg, sub) = (ctx.cfg, ctx.sub);
-        let (applied, te0, end, demand) = (self.applied, self.te0, self.end, self.demand);
-        inst.te = if ctx.comp.is_some() {
-            self.te_now
-        } else if cfg.lag_tau > 0.0 {
-            applied + (te0 - applied) * sub.period_decay
-        } else {
-            applied
-        };
-        let period = sub.period;
-        inst.t += period;
-        inst.steps += 1;
-        let truncated = inst.steps as usize >= sub.episode_steps;
-        let torque_rate_sq = (self.cmd - inst.prev_cmd).powi(2);
-        inst.prev_cmd = self.cmd;
-        let (track_error_sq, jerk_rms_sq) = (self.e_sq / period, self.j_sq / period);
-        let w = cfg.reward_weights;
-        let terms = [-w.track * track_error_sq, -w.jerk * jerk_rms_sq, -w.torque_rate * torque_rate_sq];
-        let row = [
-            track_error_sq,
-            jerk_rms_sq,
-            torque_rate_sq,
-            self.j_peak,
-            terms[0],
-            terms[1],
-            terms[2],
-            end.accel,
-            end.vehicle_speed,
-            reference(inst, inst.t, demand),
-            inst.te,
-            0.0,
-        ];
-        let reward: f64 = terms.iter().sum();
-        let diverged = !x.iter().all(|v| v.is_finite()) || !row.iter().all(|v| v.is_finite()) || !reward.is_finite();
-        if diverged {
-            // Never hand non-finite values on: keep the last observation, flag it, end the episode.
-            info.fill(0.0);
-            info[INFO_LEN - 1] = 1.0;
-            *x = State::zeros();
-            return (0.0, true, truncated);
-        }
-        info.copy_from_slice(&row);
-        observe(ctx, inst, x, end.accel, end.jerk, demand, obs);
-        (reward, false, truncated)
+    let period = sub.period;
+    inst.te = if ctx.comp.is_some() {
+        te_now
+    } else if lag > 0.0 {
+        applied + (te0 - applied) * sub.period_decay
+    } else {
+        applied
+    };
+    inst.t += period;
+    inst.steps += 1;
+    let truncated = inst.steps as usize >= sub.episode_steps;
+    let torque_rate_sq = (cmd - inst.prev_cmd).powi(2);
+    inst.prev_cmd = cmd;
+    let (track_error_sq, jerk_rms_sq) = (e_sq / period, j_sq / period);
+    let w = cfg.reward_weights;
+    let terms = [-w.track * track_error_sq, -w.jerk * jerk_rms_sq, -w.torque_rate * torque_rate_sq];
+    let row = [
+        track_error_sq,
+        jerk_rms_sq,
+        torque_rate_sq,
+        j_peak,
+        terms[0],
+        terms[1],
+        terms[2],
+        end.accel,
+        end.vehicle_speed,
+        reference(inst, inst.t, demand),
+        inst.te,
+        0.0,
+    ];
+    let reward: f64 = terms.iter().sum();
+    let diverged = !x.iter().all(|v| v.is_finite()) || !row.iter().all(|v| v.is_finite()) || !reward.is_finite();
+    if diverged {
+        // Never hand non-finite values on: keep the last observation, flag it, end the episode.
+        info.fill(0.0);
+        info[INFO_LEN - 1] = 1.0;
+        *x = State::zeros();
+        return (0.0, true, truncated);
     }
-}
-
-/// The signal the tracking term follows: acceleration (TipIn) or speed (SpeedTracking).
-#[inline(always)]
-fn track_signal(ctx: &Ctx<'_>, o: &Outputs) -> f64 {
-    match ctx.cfg.task.family {
-        Family::TipIn => o.accel,
-        Family::SpeedTracking => o.vehicle_speed,
-    }
+    info.copy_from_slice(&row);
+    observe(ctx, inst, x, end.accel, end.jerk, demand, obs);
+    (reward, false, truncated)
 }
 
 /// The `noop_model` step: only the episode clock moves (what is left is the framework's cost).
