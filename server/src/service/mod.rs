@@ -17,6 +17,7 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use self::convert::{config_to_json, double_tensor, input_from_proto, spec_to_proto, tensor};
+use self::registry::Entry;
 pub use self::registry::Registry;
 pub use self::server::{ServeOptions, TlsIdentity, serve, serve_on, shutdown_signal};
 use self::status::{config_status, env_status, sim_status};
@@ -52,16 +53,16 @@ const INLINE_STEP_ENVS: usize = 64;
 
 /// One step of a batch, on the blocking pool unless the batch is small.
 async fn step_on_worker(registry: Arc<Registry>, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
-    if registry.get(&req.batch_id).is_ok_and(|e| e.num_envs <= INLINE_STEP_ENVS) {
-        step_batch(&registry, req)
+    let entry = registry.get(&req.batch_id)?;
+    if entry.num_envs <= INLINE_STEP_ENVS {
+        step_batch(&entry, req)
     } else {
-        blocking(move || step_batch(&registry, req)).await
+        blocking(move || step_batch(&entry, req)).await
     }
 }
 
 /// One step of a batch (shared by `Step` and `StepStream`).
-fn step_batch(registry: &Registry, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
-    let entry = registry.get(&req.batch_id)?;
+fn step_batch(entry: &Entry, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
     let actions = req.actions.ok_or_else(|| Status::invalid_argument("actions: missing"))?;
     let n = entry.num_envs;
     let shape_ok = matches!(actions.shape.as_slice(), [r] if *r as usize == n)
