@@ -150,6 +150,31 @@ def test_errors_become_python_exceptions(server: str) -> None:
     assert e.value.code() == grpc.StatusCode.NOT_FOUND
 
 
+def test_native_step_stream_errors(server: str) -> None:
+    """The extension's StepStream client: a batch freed under it, a dead address, bad arguments."""
+    venv = DrivelineVectorEnv("TipIn-v0", 2, backend=f"grpc://{server}")
+    venv.reset(seed=0)
+    venv.step(np.zeros((2, 1)))
+    stub = pb_grpc.DrivelineEnvStub(grpc.insecure_channel(server))
+    stub.CloseBatch(pb.CloseBatchRequest(batch_id=venv._batch.batch_id))
+    for _ in range(2):  # the failed stream is replaced, and fails the same way
+        with pytest.raises(LookupError, match="batch"):
+            venv.step(np.zeros((2, 1)))
+    venv.close()
+    with pytest.raises(driveline_env._core.RpcError) as e:
+        driveline_env._core.StepStream("127.0.0.1:1", "b", 1, 8, 2.0)
+    assert e.value.args[0] == "UNAVAILABLE"
+    with pytest.raises(ValueError, match="timeout"):
+        driveline_env._core.StepStream(server, "b", 1, 8, float("nan"))
+    with pytest.raises(ValueError, match="address"):
+        driveline_env._core.StepStream("not an address", "b", 1, 8, 1.0)
+    closed = driveline_env._core.StepStream(server, "b", 1, 8, 1.0)
+    closed.close()
+    closed.close()
+    with pytest.raises(driveline_env._core.RpcError, match="closed"):
+        closed.step(np.zeros(1, dtype=np.float32))
+
+
 def test_health_and_reflection_answer(server: str) -> None:
     channel = grpc.insecure_channel(server)
     health = health_pb2_grpc.HealthStub(channel)

@@ -107,6 +107,16 @@ def grpc_figures(t: float) -> dict[str, float]:
             lat.append(time.perf_counter() - t0)
         remote.close()
         out["rtt_1_us"] = float(np.median(lat) * 1e6)
+        # Context: a unary Step call through grpcio (``?stream=0``), as a plain Python gRPC client steps.
+        remote = RemoteBatch(address, "TipIn-v0", 1, {}, seed=0, stream=False)
+        remote.reset()
+        lat = []
+        for k in range(max(200, int(t * 500))):
+            t0 = time.perf_counter()
+            remote.step(one[k % 32])
+            lat.append(time.perf_counter() - t0)
+        remote.close()
+        out["rtt_1_us_grpcio"] = float(np.median(lat) * 1e6)
         # The same round trip from a Rust (tonic) client: the examples/client.rs binary.
         client = ROOT / "target" / "release" / "examples" / "client"
         if client.exists():
@@ -273,10 +283,10 @@ def main() -> int:
             g["rtt_1_us_rust"] <= 100,
         )
     row(
-        "gRPC N=1 median round trip (Python grpcio client)",
+        "gRPC N=1 median round trip (Python package: backend grpc://, native StepStream client)",
         f"{g['rtt_1_us']:.0f} µs",
         "≤ 100 µs",
-        "loopback",
+        f"loopback; unary Step through grpcio (?stream=0) {g['rtt_1_us_grpcio']:.0f} µs",
         g["rtt_1_us"] <= 100,
     )
     n_mem = 100_000 if a.quick else 1_000_000

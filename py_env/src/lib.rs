@@ -6,6 +6,7 @@
 //! package, the gRPC service and the CLI share one parser and one set of error messages.
 
 mod error;
+mod stream;
 
 use driveline::batch::{BatchEnv, INFO_LEN, StepBuffers, StepOut};
 use driveline::input::InputProfile;
@@ -90,7 +91,7 @@ struct StepArrays {
 
 type Step1Result<'py> = (Bound<'py, PyArray1<f32>>, f64, bool, bool, Vec<f64>);
 
-type StepResult<'py> = (
+pub(crate) type StepResult<'py> = (
     Bound<'py, PyArray2<f32>>,
     Bound<'py, PyArray1<f64>>,
     Bound<'py, PyArray1<bool>>,
@@ -245,7 +246,12 @@ impl PyBatchEnv {
     }
 }
 
-fn to_2d<T: numpy::Element>(py: Python<'_>, v: Vec<T>, rows: usize, cols: usize) -> PyResult<Bound<'_, PyArray2<T>>> {
+pub(crate) fn to_2d<T: numpy::Element>(
+    py: Python<'_>,
+    v: Vec<T>,
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'_, PyArray2<T>>> {
     let a = Array2::from_shape_vec((rows, cols), v).map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(a.into_pyarray(py))
 }
@@ -609,6 +615,8 @@ fn info_dicts<'py>(
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBatchEnv>()?;
+    m.add_class::<stream::PyStepStream>()?;
+    m.add("RpcError", m.py().get_type::<stream::RpcError>())?;
     m.add_function(wrap_pyfunction!(tasks, m)?)?;
     m.add_function(wrap_pyfunction!(task_spec, m)?)?;
     m.add_function(wrap_pyfunction!(info_names, m)?)?;

@@ -12,6 +12,50 @@ COLUMNS: list[str]
 OPTION_NAMES: list[str]
 """Options every task accepts."""
 
+class RpcError(Exception):
+    """A gRPC status from the server or the transport; ``args`` are (code name as in
+    ``grpc.StatusCode``, message). ``remote.py`` maps it onto the in-process backend's exceptions."""
+
+class StepStream:
+    """The gRPC backend's hot path: a lock-step ``StepStream`` to one batch on a ``driveline serve``
+    server, driven by the extension's tonic client (GIL released during the round trip)."""
+
+    def __init__(
+        self,
+        address: str,
+        batch_id: str,
+        num_envs: int,
+        obs_dim: int,
+        timeout: float,
+        tls: bool = False,
+        ca_pem: bytes | None = None,
+        token: str | None = None,
+    ) -> None:
+        """Connects to ``address`` (HOST:PORT); over TLS trusting ``ca_pem`` or the system's roots;
+        ``token`` is sent as a bearer token; ``timeout`` [s] bounds each step's wait.
+
+        :raises ValueError: bad address, timeout or token.
+        :raises RpcError: the connection fails (``UNAVAILABLE``).
+        """
+    def step(
+        self, actions: npt.NDArray[np.float32]
+    ) -> tuple[
+        npt.NDArray[np.float32],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.float64],
+        tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]] | None,
+    ]:
+        """One step of the batch, the ``BatchEnv.step`` tuple. A failed step ends the stream; the
+        next one opens a new stream.
+
+        :raises RpcError: the server's status (``INVALID_ARGUMENT``, ``NOT_FOUND``, ...), or
+            ``DEADLINE_EXCEEDED`` after ``timeout``, or ``UNAVAILABLE`` once closed.
+        """
+    def close(self) -> None:
+        """Ends the stream and the connection (idempotent)."""
+
 class BatchEnv:
     """A batch of driveline environments of one task, stepped in one call (GIL released)."""
 

@@ -2,7 +2,8 @@
 in-process ``_core.BatchEnv`` so that every environment class works on either (extra ``[grpc]``).
 
 ``backend="grpc://HOST:PORT"`` steps over the ``StepStream`` RPC (one persistent stream, lowest
-latency); ``grpc://HOST:PORT?stream=0`` uses one unary ``Step`` call per step; ``grpcs://`` connects
+latency), driven by the extension's native (tonic) client, ``_core.StepStream``; the other calls and
+``grpc://HOST:PORT?stream=0`` (one unary ``Step`` call per step) go through grpcio; ``grpcs://`` connects
 over TLS (servers started with ``--tls-cert``/``--tls-key``), trusting the CA file named by
 ``DRIVELINE_TLS_CA`` or else the system's roots. ``DRIVELINE_AUTH_TOKEN`` sends a bearer token. Either gives
 bit-identical observations, rewards and flags to the in-process backend for the same task, options
@@ -16,9 +17,8 @@ from __future__ import annotations
 import collections
 import json
 import os
-import queue
 import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
@@ -32,6 +32,7 @@ try:
 except ImportError as e:  # pragma: no cover - depends on the installed extras
     raise ImportError('the gRPC backend needs grpcio and protobuf: pip install "driveline_env[grpc]"') from e
 
+from driveline_env import _core
 from driveline_env.options import OPTION_NAMES, _plain
 
 _AUTORESET = {
@@ -48,21 +49,25 @@ class ResourceExhaustedError(RuntimeError):
     """The server's env limit or message-size limit would be exceeded."""
 
 
-def _error(e: grpc.RpcError) -> Exception:
-    code, details = e.code(), e.details() or str(e)
-    if code in (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.OUT_OF_RANGE):
+def _error(e: grpc.RpcError | _core.RpcError) -> Exception:
+    """The exception of the in-process backend for a status from grpcio or the native stream."""
+    if isinstance(e, _core.RpcError):
+        code, details = e.args
+    else:
+        code, details = e.code().name, e.details() or str(e)
+    if code in ("INVALID_ARGUMENT", "OUT_OF_RANGE"):
         return ValueError(details)
-    if code == grpc.StatusCode.FAILED_PRECONDITION:
+    if code == "FAILED_PRECONDITION":
         return RuntimeError(details)
-    if code == grpc.StatusCode.NOT_FOUND:
+    if code == "NOT_FOUND":
         return LookupError(details)
-    if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
+    if code == "RESOURCE_EXHAUSTED":
         return ResourceExhaustedError(details)
-    if code == grpc.StatusCode.UNAUTHENTICATED:
+    if code == "UNAUTHENTICATED":
         return PermissionError(f"driveline server: {details} (set DRIVELINE_AUTH_TOKEN)")
-    if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED, grpc.StatusCode.CANCELLED):
-        return ConnectionError(f"driveline server: {code.name}: {details}")
-    return RuntimeError(f"driveline server: {code.name}: {details}")
+    if code in ("UNAVAILABLE", "DEADLINE_EXCEEDED", "CANCELLED"):
+        return ConnectionError(f"driveline server: {code}: {details}")
+    return RuntimeError(f"driveline server: {code}: {details}")
 
 
 def config_proto(options: Mapping[str, Any]) -> pb.BatchConfig:
@@ -212,15 +217,15 @@ def parse_backend(backend: str) -> tuple[str, bool, bool]:
     return url.netloc, stream == "1", url.scheme == "grpcs"
 
 
-def _tls_credentials() -> grpc.ChannelCredentials:
-    """TLS credentials: the CA certificate in ``DRIVELINE_TLS_CA`` (a private CA or a self-signed
-    server certificate), else the system's roots."""
+def _tls_ca() -> bytes | None:
+    """The PEM CA certificate named by ``DRIVELINE_TLS_CA`` (a private CA or a self-signed server
+    certificate), or None: trust the system's roots."""
     path = os.environ.get("DRIVELINE_TLS_CA", "").strip()
     if not path:
-        return grpc.ssl_channel_credentials()
+        return None
     try:
         with open(path, "rb") as f:
-            return grpc.ssl_channel_credentials(root_certificates=f.read())
+            return f.read()
     except OSError as e:
         raise ValueError(f"DRIVELINE_TLS_CA={path}: {e}") from None
 
@@ -275,8 +280,9 @@ class RemoteBatch:
         self.address = address
         self.timeout = timeout
         limits = [("grpc.max_receive_message_length", 64 << 20), ("grpc.max_send_message_length", 64 << 20)]
+        ca = _tls_ca() if tls else None
         if tls:
-            self._channel = grpc.secure_channel(address, _tls_credentials(), options=limits)
+            self._channel = grpc.secure_channel(address, grpc.ssl_channel_credentials(ca), options=limits)
         else:
             self._channel = grpc.insecure_channel(address, options=limits)
         token = os.environ.get("DRIVELINE_AUTH_TOKEN", "").strip()
@@ -295,10 +301,23 @@ class RemoteBatch:
         self.num_envs = int(num_envs)
         self.obs_dim = len(self._spec["observation"]["names"])
         self.threads = None
-        self._stream = stream
-        self._requests: queue.Queue[pb.StepStreamRequest | None] | None = None
-        self._responses: Iterator[pb.StepStreamResponse] | None = None
         self._lock = threading.Lock()
+        self._native: _core.StepStream | None = None
+        if stream:
+            try:
+                self._native = _core.StepStream(
+                    address,
+                    self.batch_id,
+                    self.num_envs,
+                    self.obs_dim,
+                    timeout,
+                    tls=tls,
+                    ca_pem=ca,
+                    token=token or None,
+                )
+            except _core.RpcError as e:
+                self.close()
+                raise _error(e) from None
 
     def _call(self, method: Any, request: Any) -> Any:
         try:
@@ -320,12 +339,18 @@ class RemoteBatch:
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info[0].tolist()
 
     def step(self, actions: np.ndarray) -> tuple:
+        if self._native is not None:
+            flat = np.ascontiguousarray(actions, dtype=np.float32).reshape(-1)
+            try:
+                return self._native.step(flat)
+            except _core.RpcError as e:
+                raise _error(e) from None
         # Through a list: protobuf converts a NumPy array element by element (10× slower at N = 1024);
         # float32 → Python float → float32 is exact.
         data = np.asarray(actions, dtype=np.float32).ravel().tolist()
         req = pb.StepRequest(batch_id=self.batch_id, actions=pb.Tensor(shape=[len(actions), 1], data=data))
         with self._lock:
-            resp = self._stream_step(req) if self._stream else self._call(self._stub.Step, req)
+            resp = self._call(self._stub.Step, req)
         finals = None
         if resp.HasField("final_observations"):
             finals = (_array(resp.final_observations, np.float32), np.asarray(resp.final_mask, dtype=bool))
@@ -337,27 +362,6 @@ class RemoteBatch:
             _array(resp.info, np.float64),
             finals,
         )
-
-    def _stream_step(self, req: pb.StepRequest) -> pb.StepResponse:
-        if self._responses is None:
-            self._requests = queue.Queue()
-            self._responses = self._stub.StepStream(iter(self._requests.get, None))
-        assert self._requests is not None
-        self._requests.put(pb.StepStreamRequest(step=req))
-        try:
-            return next(self._responses).step
-        except grpc.RpcError as e:
-            # The server ends a stream on an error; the next step opens a new one.
-            self._end_stream()
-            raise _error(e) from None
-        except StopIteration:
-            self._end_stream()
-            raise ConnectionError("driveline server closed the step stream") from None
-
-    def _end_stream(self) -> None:
-        if self._requests is not None:
-            self._requests.put(None)
-        self._requests, self._responses = None, None
 
     def get_state(self) -> bytes:
         """The batch's snapshot (``SaveBatch``): the same bytes as the in-process ``get_state``."""
@@ -384,9 +388,10 @@ class RemoteBatch:
 
     def close(self) -> None:
         """Frees the batch on the server and closes the connection (idempotent)."""
+        if self._native is not None:
+            self._native.close()
         if self._channel is None:
             return
-        self._end_stream()
         try:
             self._stub.CloseBatch(pb.CloseBatchRequest(batch_id=self.batch_id), timeout=self.timeout)
         except grpc.RpcError:

@@ -1,0 +1,240 @@
+//! The hot path of the gRPC backend: one `StepStream` to a batch on a `driveline serve` server,
+//! driven by the crate's tonic client inside the extension.
+//!
+//! Python's grpcio hands every message of a stream to a thread of its own and back (a floor near
+//! 200 µs per round trip on this kind of machine), and protobuf turns arrays into Python floats
+//! one element at a time. Here a step is one exchange on the calling thread with the GIL released,
+//! and the decoded vectors become NumPy arrays without a copy. The control calls (create, reset,
+//! snapshots, close) stay on grpcio in `remote.py`: they are not on the hot path.
+
+use std::sync::{Mutex, PoisonError};
+use std::time::Duration;
+
+use driveline::batch::INFO_LEN;
+use driveline::proto as pb;
+use driveline::proto::driveline_env_client::DrivelineEnvClient;
+use numpy::{IntoPyArray, PyReadonlyArray1};
+use pyo3::exceptions::{PyException, PyValueError};
+use pyo3::prelude::*;
+use tokio::runtime::Runtime;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+use tonic::{Code, Status, Streaming};
+
+use crate::{StepResult, to_2d};
+
+/// Largest message either way [bytes].
+const MAX_MESSAGE: usize = 64 << 20;
+
+pyo3::create_exception!(
+    _core,
+    RpcError,
+    PyException,
+    "A gRPC status from the server or the transport: args are (code name as in grpc.StatusCode, message)."
+);
+
+/// A lock-step `StepStream` to one batch (`_core.StepStream`).
+#[pyclass(name = "StepStream", module = "driveline_env._core")]
+pub struct PyStepStream {
+    /// `None` once closed. A mutex because tonic's stream is `Send` but not `Sync`.
+    inner: Mutex<Option<Native>>,
+    num_envs: usize,
+    obs_dim: usize,
+}
+
+struct Native {
+    /// One worker thread keeps the connection alive between steps (it answers the server's
+    /// pings and its GOAWAY at shutdown); a step's own future runs on the caller's thread. A
+    /// current-thread runtime saves about 10 µs a round trip but leaves the connection deaf
+    /// between steps, which blocks a server's graceful shutdown.
+    rt: Runtime,
+    client: DrivelineEnvClient<Channel>,
+    batch_id: String,
+    token: Option<MetadataValue<Ascii>>,
+    /// Longest wait for one step's response.
+    timeout: Duration,
+    /// The open stream: requests in, responses out. The server ends a stream on an error; the
+    /// next step then opens a new one.
+    open: Option<(mpsc::Sender<pb::StepStreamRequest>, Streaming<pb::StepStreamResponse>)>,
+}
+
+impl Native {
+    fn exchange(&mut self, actions: Vec<f32>) -> Result<pb::StepResponse, Status> {
+        let Native { rt, client, batch_id, token, timeout, open } = self;
+        let shape = vec![actions.len() as u32, 1];
+        let request = pb::StepStreamRequest {
+            step: Some(pb::StepRequest {
+                batch_id: batch_id.clone(),
+                actions: Some(pb::Tensor { shape, data: actions }),
+            }),
+        };
+        let result = rt.block_on(async {
+            let round_trip = async {
+                if open.is_none() {
+                    let (tx, rx) = mpsc::channel(1);
+                    let mut call = tonic::Request::new(ReceiverStream::new(rx));
+                    if let Some(token) = token {
+                        call.metadata_mut().insert("authorization", token.clone());
+                    }
+                    *open = Some((tx, client.step_stream(call).await?.into_inner()));
+                }
+                let (tx, responses) = open.as_mut().expect("opened above");
+                // A refused send means the server ended the stream: its status is in `responses`.
+                let sent = tx.send(request).await.is_ok();
+                match responses.message().await? {
+                    Some(m) if sent => m.step.ok_or_else(|| Status::internal("a step response without its step")),
+                    _ => Err(Status::unavailable("driveline server closed the step stream")),
+                }
+            };
+            tokio::time::timeout(*timeout, round_trip).await.unwrap_or_else(|_| {
+                Err(Status::deadline_exceeded(format!("no step response within {:.1} s", timeout.as_secs_f64())))
+            })
+        });
+        if result.is_err() {
+            *open = None;
+        }
+        result
+    }
+}
+
+/// The status as the Python exception `RpcError(code, message)`; `remote.py` maps it onto the
+/// exceptions of the in-process backend.
+fn rpc_err(s: &Status) -> PyErr {
+    let code = match s.code() {
+        Code::Ok => "OK",
+        Code::Cancelled => "CANCELLED",
+        Code::Unknown => "UNKNOWN",
+        Code::InvalidArgument => "INVALID_ARGUMENT",
+        Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
+        Code::NotFound => "NOT_FOUND",
+        Code::AlreadyExists => "ALREADY_EXISTS",
+        Code::PermissionDenied => "PERMISSION_DENIED",
+        Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
+        Code::FailedPrecondition => "FAILED_PRECONDITION",
+        Code::Aborted => "ABORTED",
+        Code::OutOfRange => "OUT_OF_RANGE",
+        Code::Unimplemented => "UNIMPLEMENTED",
+        Code::Internal => "INTERNAL",
+        Code::Unavailable => "UNAVAILABLE",
+        Code::DataLoss => "DATA_LOSS",
+        Code::Unauthenticated => "UNAUTHENTICATED",
+    };
+    // Transport failures carry their cause in the source chain, not the message.
+    let message = match std::error::Error::source(s) {
+        Some(cause) => format!("{}: {}", s.message(), chain(cause)),
+        None => s.message().to_string(),
+    };
+    RpcError::new_err((code, message))
+}
+
+/// An error with its causes, "outer: inner: ...".
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(cause) = source {
+        text = format!("{text}: {cause}");
+        source = cause.source();
+    }
+    text
+}
+
+fn unavailable(e: impl std::fmt::Display) -> PyErr {
+    RpcError::new_err(("UNAVAILABLE", e.to_string()))
+}
+
+#[pymethods]
+impl PyStepStream {
+    /// Connects to `address` (HOST:PORT) for the batch `batch_id` of `num_envs` instances with
+    /// `obs_dim` observation channels. `tls` connects over TLS, trusting `ca_pem` (PEM bytes) or
+    /// else the system's roots; `token` is sent as a bearer token; `timeout` [s] bounds the wait
+    /// for each step.
+    #[new]
+    #[pyo3(signature = (address, batch_id, num_envs, obs_dim, timeout, tls=false, ca_pem=None, token=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        address: &str,
+        batch_id: String,
+        num_envs: usize,
+        obs_dim: usize,
+        timeout: f64,
+        tls: bool,
+        ca_pem: Option<Vec<u8>>,
+        token: Option<&str>,
+    ) -> PyResult<Self> {
+        if !(timeout.is_finite() && timeout > 0.0) {
+            return Err(PyValueError::new_err(format!("timeout must be a positive number of seconds, got {timeout}")));
+        }
+        let token = token
+            .map(|t| format!("Bearer {t}").parse::<MetadataValue<Ascii>>())
+            .transpose()
+            .map_err(|_| PyValueError::new_err("the auth token must be printable ASCII"))?;
+        let scheme = if tls { "https" } else { "http" };
+        let mut endpoint = Endpoint::from_shared(format!("{scheme}://{address}"))
+            .map_err(|e| PyValueError::new_err(format!("address {address:?}: {e}")))?
+            .connect_timeout(Duration::from_secs_f64(timeout))
+            .tcp_nodelay(true);
+        if tls {
+            let config = match ca_pem {
+                Some(pem) => ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)),
+                None => ClientTlsConfig::new().with_native_roots(),
+            };
+            endpoint = endpoint.tls_config(config).map_err(unavailable)?;
+        }
+        let rt =
+            tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(unavailable)?;
+        let channel = py.detach(|| rt.block_on(endpoint.connect())).map_err(|e| unavailable(chain(&e)))?;
+        // The limits of the grpcio channel in `remote.py`.
+        let client = DrivelineEnvClient::new(channel)
+            .max_decoding_message_size(MAX_MESSAGE)
+            .max_encoding_message_size(MAX_MESSAGE);
+        let native = Native { rt, client, batch_id, token, timeout: Duration::from_secs_f64(timeout), open: None };
+        Ok(Self { inner: Mutex::new(Some(native)), num_envs, obs_dim })
+    }
+
+    /// One step of the batch: `actions` (float32, one per instance) in, and the in-process
+    /// `BatchEnv.step` tuple out.
+    fn step<'py>(&self, py: Python<'py>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
+        let actions = actions.as_slice()?.to_vec();
+        let response = py.detach(|| {
+            let mut inner = self.inner.lock().unwrap_or_else(PoisonError::into_inner);
+            inner.as_mut().map(|native| native.exchange(actions))
+        });
+        let r = response.ok_or_else(|| unavailable("the step stream is closed"))?.map_err(|s| rpc_err(&s))?;
+        let (n, d) = (self.num_envs, self.obs_dim);
+        let malformed = |what: &str| RpcError::new_err(("INTERNAL", format!("malformed step response: {what}")));
+        let obs = r.observations.ok_or_else(|| malformed("no observations"))?.data;
+        let info = r.info.ok_or_else(|| malformed("no info"))?.data;
+        let lengths_ok = obs.len() == n * d
+            && r.rewards.len() == n
+            && r.terminated.len() == n
+            && r.truncated.len() == n
+            && info.len() == n * INFO_LEN;
+        if !lengths_ok {
+            return Err(malformed("sizes do not match the batch"));
+        }
+        let finals = match r.final_observations {
+            Some(f) if f.data.len() == n * d && r.final_mask.len() == n => {
+                Some((to_2d(py, f.data, n, d)?, r.final_mask.into_pyarray(py)))
+            }
+            Some(_) => return Err(malformed("final observations do not match the batch")),
+            None => None,
+        };
+        Ok((
+            to_2d(py, obs, n, d)?,
+            r.rewards.into_pyarray(py),
+            r.terminated.into_pyarray(py),
+            r.truncated.into_pyarray(py),
+            to_2d(py, info, n, INFO_LEN)?,
+            finals,
+        ))
+    }
+
+    /// Ends the stream and the connection (idempotent).
+    fn close(&self, py: Python<'_>) {
+        let native = self.inner.lock().unwrap_or_else(PoisonError::into_inner).take();
+        py.detach(|| drop(native));
+    }
+}
