@@ -13,9 +13,9 @@
 //! plus its index, as Gymnasium seeds sub-environments), its scenario and clocks, so results are
 //! bit-identical for any thread count and any split. Stepping allocates nothing per instance.
 
-use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 
-use rayon::prelude::*;
 use serde_json::Value;
 use thiserror::Error;
 
@@ -221,16 +221,18 @@ pub struct BatchEnv {
 /// Where a batch runs its parallel chunks.
 #[derive(Clone, Debug)]
 pub enum Threads {
-    /// Its own pool of this many threads (1: the calling thread only).
+    /// This many threads: the calling thread and a pool of the others (1: the calling thread only).
     Own(usize),
-    /// A pool shared with other batches (the gRPC server's).
+    /// A pool shared with other batches (the gRPC server's): as many threads as it has, the
+    /// caller included.
     Shared(Arc<rayon::ThreadPool>),
 }
 
 impl BatchEnv {
     /// A batch of `num_envs` instances of `task` with the JSON `options` (see [`TaskConfig`]).
     /// Instance `i` is seeded with `seed + i` at the first reset unless `reset` is given seeds;
-    /// with no seed, one is drawn from the OS. `threads`: worker threads (default: all cores).
+    /// with no seed, one is drawn from the OS. `threads`: threads that step it, the caller
+    /// included (default: all cores).
     pub fn new(
         task: &str,
         num_envs: usize,
@@ -284,7 +286,10 @@ impl BatchEnv {
         };
         let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
         let (pool, threads) = match threads {
-            Threads::Own(t) if t > 1 => (rayon::ThreadPoolBuilder::new().num_threads(t).build().ok().map(Arc::new), t),
+            // The calling thread is one of the `t` (see `run_jobs`).
+            Threads::Own(t) if t > 1 => {
+                (rayon::ThreadPoolBuilder::new().num_threads(t - 1).build().ok().map(Arc::new), t)
+            }
             Threads::Own(_) => (None, 1),
             Threads::Shared(pool) => {
                 let t = pool.current_num_threads();
@@ -399,7 +404,7 @@ impl BatchEnv {
         };
         // Chunks of whole blocks: about one per thread, none for small batches.
         let blocks = n.div_ceil(LANES);
-        let parallel = self.pool.is_some() && n >= MIN_PARALLEL;
+        let parallel = self.pool.is_some() && self.threads > 1 && n >= MIN_PARALLEL;
         let chunk_blocks = if parallel { blocks.div_ceil(self.threads * JOBS_PER_THREAD).max(1) } else { blocks };
         let ci = chunk_blocks * LANES;
         let (final_obs, final_mask) = match out.final_obs {
@@ -425,7 +430,7 @@ impl BatchEnv {
             jobs.push(Job { state, inst, act, obs, last, rew, term, trunc, info, final_obs, final_mask });
         }
         match (&self.pool, parallel) {
-            (Some(pool), true) => pool.install(|| jobs.par_iter_mut().for_each(|job| job.run(&ctx))),
+            (Some(pool), true) => run_jobs(pool, self.threads - 1, jobs, &ctx),
             _ => jobs.iter_mut().for_each(|job| job.run(&ctx)),
         }
         Ok(())
@@ -435,6 +440,29 @@ impl BatchEnv {
     pub fn state_of(&self, i: usize) -> Option<State> {
         (i < self.n).then(|| load_state(&self.state, i))
     }
+}
+
+/// Runs `jobs` on the calling thread and up to `helpers` of the pool's threads together, each
+/// thread taking the next job no one has taken. A batch of `t` threads uses `t − 1` helpers,
+/// its whole own pool or part of a shared one (where other batches' callers work alongside). The caller works through the step instead of sleeping in it: one thread
+/// fewer to wake per step, and no idle pool thread left spinning against the caller when it goes
+/// back to Python (with `pool.install` the caller slept while the pool's `t` threads worked, and
+/// `t + 1` threads shared `t` cores between steps).
+fn run_jobs(pool: &rayon::ThreadPool, helpers: usize, jobs: Vec<Job<'_>>, ctx: &Ctx<'_>) {
+    let next = AtomicUsize::new(0);
+    let jobs: Vec<Mutex<Job<'_>>> = jobs.into_iter().map(Mutex::new).collect();
+    let drain = || {
+        while let Some(job) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
+            job.lock().unwrap_or_else(PoisonError::into_inner).run(ctx);
+        }
+    };
+    let helpers = helpers.min(jobs.len().saturating_sub(1));
+    pool.in_place_scope(|s| {
+        for _ in 0..helpers {
+            s.spawn(|_| drain());
+        }
+        drain();
+    });
 }
 
 fn check_len(what: &'static str, got: Option<usize>, expected: usize) -> Result<(), EnvError> {
