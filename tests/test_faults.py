@@ -102,6 +102,25 @@ def test_deadlines_are_honoured_and_spare_the_batch(make_server) -> None:
     assert isinstance(_error(e.value), ConnectionError)
 
 
+def test_the_native_stream_honours_its_timeout_and_spares_the_batch(make_server) -> None:
+    from driveline_env.remote import RemoteBatch
+
+    server = make_server()
+    n = 40_000  # a step of about 2 s (see above)
+    remote = RemoteBatch(server.address, "TipIn-v0", n, {"substep": 1e-5}, seed=1, timeout=0.2)
+    server.stub.Reset(pb.ResetRequest(batch_id=remote.batch_id), timeout=60)
+    t = time.perf_counter()
+    with pytest.raises(ConnectionError, match="DEADLINE_EXCEEDED"):
+        remote.step(np.full(n, 0.1, dtype=np.float32))
+    waited = time.perf_counter() - t
+    assert 0.2 <= waited < 1.0, "the timeout, not the step, decides when the call ends"
+    # The server keeps the batch; a patient call steps it.
+    r = server.stub.Step(_step(remote.batch_id, n), timeout=120)
+    assert len(r.rewards) == n and np.all(np.isfinite(r.rewards))
+    remote.close()
+    assert server.stub.ListBatches(pb.ListBatchesRequest()).total_envs == 0
+
+
 _STREAMING_CLIENT = """
 import sys, numpy as np
 from driveline_env import DrivelineVectorEnv
