@@ -262,3 +262,35 @@ def test_server_stop_and_message_limit_give_clear_errors(driveline_bin) -> None:
     # The server is gone: a clear ConnectionError at once, not a hang.
     with pytest.raises(ConnectionError, match="UNAVAILABLE"):
         env.step(np.zeros((2, 1), np.float32))
+
+
+def test_a_forked_child_gets_a_clear_error_and_the_parent_keeps_its_batch(server: str) -> None:
+    import multiprocessing as mp
+
+    venv = DrivelineVectorEnv("TipIn-v0", 2, backend=f"grpc://{server}")
+    venv.reset(seed=0)
+    before = venv.step(np.zeros((2, 1)))[0]
+    ctx = mp.get_context("fork")
+    out = ctx.Queue()
+    child = ctx.Process(target=_step_in_child, args=(venv, out))
+    child.start()
+    child.join(60)
+    assert child.exitcode == 0, "the child neither hangs nor crashes, on stepping or at exit"
+    messages = out.get(timeout=5)
+    assert len(messages) == 3 and all("does not survive a fork" in m for m in messages), messages
+    # The child let go of its copies without closing the parent's batch or connection.
+    after = venv.step(np.zeros((2, 1)))[0]
+    assert after.shape == before.shape
+    venv.close()
+
+
+def _step_in_child(venv: DrivelineVectorEnv, out) -> None:
+    messages = []
+    for call in (lambda: venv.step(np.zeros((2, 1))), lambda: venv.reset(seed=1), venv.get_state):
+        try:
+            call()
+            messages.append("stepped")
+        except RuntimeError as e:
+            messages.append(str(e))
+    out.put(messages)
+    venv.close()

@@ -42,6 +42,21 @@ pub struct PyStepStream {
     inner: Mutex<Option<Native>>,
     num_envs: usize,
     obs_dim: usize,
+    /// The process that connected: threads do not survive a fork, so a forked child's copy must
+    /// neither step nor wait for the runtime's worker when it is dropped.
+    pid: u32,
+}
+
+impl Drop for PyStepStream {
+    fn drop(&mut self) {
+        if std::process::id() != self.pid {
+            // In a forked child: the runtime's worker thread does not exist here, and joining it
+            // would hang. Leave the parent's copy alone.
+            if let Some(native) = self.inner.get_mut().unwrap_or_else(PoisonError::into_inner).take() {
+                std::mem::forget(native);
+            }
+        }
+    }
 }
 
 struct Native {
@@ -144,6 +159,21 @@ fn unavailable(e: impl std::fmt::Display) -> PyErr {
     RpcError::new_err(("UNAVAILABLE", e.to_string()))
 }
 
+impl PyStepStream {
+    fn same_process(&self) -> PyResult<()> {
+        if std::process::id() == self.pid {
+            return Ok(());
+        }
+        Err(RpcError::new_err((
+            "FAILED_PRECONDITION",
+            format!(
+                "this gRPC connection was opened by process {} and does not survive a fork: create the environment in this process",
+                self.pid
+            ),
+        )))
+    }
+}
+
 #[pymethods]
 impl PyStepStream {
     /// Connects to `address` (HOST:PORT) for the batch `batch_id` of `num_envs` instances with
@@ -191,12 +221,13 @@ impl PyStepStream {
             .max_decoding_message_size(MAX_MESSAGE)
             .max_encoding_message_size(MAX_MESSAGE);
         let native = Native { rt, client, batch_id, token, timeout: Duration::from_secs_f64(timeout), open: None };
-        Ok(Self { inner: Mutex::new(Some(native)), num_envs, obs_dim })
+        Ok(Self { inner: Mutex::new(Some(native)), num_envs, obs_dim, pid: std::process::id() })
     }
 
     /// One step of the batch: `actions` (float32, one per instance) in, and the in-process
     /// `BatchEnv.step` tuple out.
     fn step<'py>(&self, py: Python<'py>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
+        self.same_process()?;
         let actions = actions.as_slice()?.to_vec();
         let response = py.detach(|| {
             let mut inner = self.inner.lock().unwrap_or_else(PoisonError::into_inner);
@@ -232,8 +263,11 @@ impl PyStepStream {
         ))
     }
 
-    /// Ends the stream and the connection (idempotent).
+    /// Ends the stream and the connection (idempotent; in a forked child it only lets go).
     fn close(&self, py: Python<'_>) {
+        if self.same_process().is_err() {
+            return;
+        }
         let native = self.inner.lock().unwrap_or_else(PoisonError::into_inner).take();
         py.detach(|| drop(native));
     }

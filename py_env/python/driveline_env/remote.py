@@ -279,6 +279,7 @@ class RemoteBatch:
     ) -> None:
         self.address = address
         self.timeout = timeout
+        self._pid = os.getpid()
         limits = [("grpc.max_receive_message_length", 64 << 20), ("grpc.max_send_message_length", 64 << 20)]
         ca = _tls_ca() if tls else None
         if tls:
@@ -320,6 +321,7 @@ class RemoteBatch:
                 raise _error(e) from None
 
     def _call(self, method: Any, request: Any) -> Any:
+        self._same_process()
         try:
             return method(request, timeout=self.timeout)
         except grpc.RpcError as e:
@@ -337,6 +339,14 @@ class RemoteBatch:
         """``step`` for a batch of one, in the in-process ``step1`` form."""
         obs, reward, terminated, truncated, info, _ = self.step(np.array([action], dtype=np.float32))
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info[0].tolist()
+
+    def _same_process(self) -> None:
+        # Neither grpcio's channel nor the native client's threads survive a fork.
+        if os.getpid() != self._pid:
+            raise RuntimeError(
+                f"this gRPC backend was connected by process {self._pid} and does not survive a fork: "
+                "create the environment in this process"
+            )
 
     def step(self, actions: np.ndarray) -> tuple:
         if self._native is not None:
@@ -365,6 +375,7 @@ class RemoteBatch:
 
     def get_state(self) -> bytes:
         """The batch's snapshot (``SaveBatch``): the same bytes as the in-process ``get_state``."""
+        self._same_process()
         with self._lock:
             try:
                 chunks = self._stub.SaveBatch(pb.SaveBatchRequest(batch_id=self.batch_id), timeout=self.timeout)
@@ -374,6 +385,7 @@ class RemoteBatch:
 
     def set_state(self, state: bytes) -> None:
         """Restores a snapshot (``RestoreBatch``, in 1 MiB chunks)."""
+        self._same_process()
         data = bytes(state)
         chunk = 1 << 20
         msgs = [
@@ -388,6 +400,8 @@ class RemoteBatch:
 
     def close(self) -> None:
         """Frees the batch on the server and closes the connection (idempotent)."""
+        if os.getpid() != self._pid:
+            return  # a forked child's copy: the batch and the connection are the parent's
         if self._native is not None:
             self._native.close()
         if self._channel is None:
