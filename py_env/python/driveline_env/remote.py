@@ -10,6 +10,7 @@ bit-identical observations, rewards and flags to the in-process backend for the 
 and seeds. Status codes become the exceptions the in-process backend raises: INVALID_ARGUMENT →
 ``ValueError``, FAILED_PRECONDITION → ``RuntimeError``, NOT_FOUND → ``LookupError``,
 RESOURCE_EXHAUSTED → ``ResourceExhaustedError``, UNAVAILABLE / DEADLINE_EXCEEDED → ``ConnectionError``.
+A connection does not survive ``fork()``: a forked child's copy raises ``RuntimeError``.
 """
 
 from __future__ import annotations
