@@ -29,7 +29,7 @@ class DrivelineVecEnv(VecEnv):
     :param env_id: task id, with or without the ``driveline_env/`` prefix.
     :param n_envs: number of instances.
     :param seed: base seed (instance *i* gets ``seed + i``); ``None`` draws one.
-    :param threads: engine worker threads (default: all cores).
+    :param threads: threads that step the batch, the calling one included (default: all cores).
     :param info_fields: which per-step info fields go into each instance's info dict (default:
         all of ``info_names``). SB3's learners read none of them; ``info_fields=()`` saves the
         dicts' cost (about 1 µs per instance and step, the largest part of the wrapper's).

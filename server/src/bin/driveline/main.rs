@@ -64,7 +64,8 @@ struct ServeArgs {
     /// Free batches unused for this many seconds.
     #[arg(long, value_name = "S", default_value_t = 600.0)]
     idle_timeout: f64,
-    /// Physics worker threads shared by all batches (default: all cores).
+    /// Physics threads: a step runs on its own thread with up to N − 1 threads of a pool of N
+    /// shared by all batches (default: all cores).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
     /// Largest request or response message in MiB.
