@@ -317,9 +317,11 @@ class RemoteBatch:
                     ca_pem=ca,
                     token=token or None,
                 )
-            except _core.RpcError as e:
-                self.close()
-                raise _error(e) from None
+            except BaseException as e:
+                self.close()  # the batch exists already: free it
+                if isinstance(e, _core.RpcError):
+                    raise _error(e) from None
+                raise
 
     def _call(self, method: Any, request: Any) -> Any:
         self._same_process()
