@@ -82,6 +82,20 @@ def memory_per_instance(n: int) -> float:
     return used / n
 
 
+def median_rtt_us(address: str, stream: bool, steps: int) -> float:
+    """Median client-side round trip [µs] of stepping a batch of one on the server at ``address``."""
+    one = random_actions(1, shape_1=False)
+    remote = RemoteBatch(address, "TipIn-v0", 1, {}, seed=0, stream=stream)
+    remote.reset()
+    lat = []
+    for k in range(steps):
+        t0 = time.perf_counter()
+        remote.step(one[k % 32])
+        lat.append(time.perf_counter() - t0)
+    remote.close()
+    return float(np.median(lat) * 1e6)
+
+
 def grpc_figures(t: float) -> dict[str, float]:
     binary = ROOT / "target" / "release" / "driveline"
     server = subprocess.Popen([str(binary), "serve", "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE, text=True)
@@ -97,26 +111,9 @@ def grpc_figures(t: float) -> dict[str, float]:
         remote.reset()
         out["stream_1024"] = rate(lambda k: remote.step(acts[k % 32]), n, t)
         remote.close()
-        one = random_actions(1, shape_1=False)
-        remote = RemoteBatch(address, "TipIn-v0", 1, {}, seed=0, stream=True)
-        remote.reset()
-        lat = []
-        for k in range(max(200, int(t * 1000))):
-            t0 = time.perf_counter()
-            remote.step(one[k % 32])
-            lat.append(time.perf_counter() - t0)
-        remote.close()
-        out["rtt_1_us"] = float(np.median(lat) * 1e6)
+        out["rtt_1_us"] = median_rtt_us(address, stream=True, steps=max(200, int(t * 1000)))
         # Context: a unary Step call through grpcio (``?stream=0``), as a plain Python gRPC client steps.
-        remote = RemoteBatch(address, "TipIn-v0", 1, {}, seed=0, stream=False)
-        remote.reset()
-        lat = []
-        for k in range(max(200, int(t * 500))):
-            t0 = time.perf_counter()
-            remote.step(one[k % 32])
-            lat.append(time.perf_counter() - t0)
-        remote.close()
-        out["rtt_1_us_grpcio"] = float(np.median(lat) * 1e6)
+        out["rtt_1_us_grpcio"] = median_rtt_us(address, stream=False, steps=max(200, int(t * 500)))
         # The same round trip from a Rust (tonic) client: the examples/client.rs binary.
         client = ROOT / "target" / "release" / "examples" / "client"
         if client.exists():

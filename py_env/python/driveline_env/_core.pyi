@@ -1,6 +1,6 @@
 """Native module of driveline_env (Rust, PyO3). Use the classes of ``driveline_env`` instead."""
 
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -11,6 +11,16 @@ COLUMNS: list[str]
 """Columns returned by ``simulate``."""
 OPTION_NAMES: list[str]
 """Options every task accepts."""
+
+StepResult: TypeAlias = tuple[
+    npt.NDArray[np.float32],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.bool_],
+    npt.NDArray[np.bool_],
+    npt.NDArray[np.float64],
+    tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]] | None,
+]
+"""(obs, reward, terminated, truncated, info, (final_obs, final_mask) or None) of a batch step."""
 
 class RpcError(Exception):
     """A gRPC status from the server or the transport; ``args`` are (code name as in
@@ -37,16 +47,7 @@ class StepStream:
         :raises ValueError: bad address, timeout or token.
         :raises RpcError: the connection fails (``UNAVAILABLE``).
         """
-    def step(
-        self, actions: npt.NDArray[np.float32]
-    ) -> tuple[
-        npt.NDArray[np.float32],
-        npt.NDArray[np.float64],
-        npt.NDArray[np.bool_],
-        npt.NDArray[np.bool_],
-        npt.NDArray[np.float64],
-        tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]] | None,
-    ]:
+    def step(self, actions: npt.NDArray[np.float32]) -> StepResult:
         """One step of the batch, the ``BatchEnv.step`` tuple. A failed step ends the stream; the
         next one opens a new stream.
 
@@ -71,16 +72,7 @@ class BatchEnv:
     ) -> npt.NDArray[np.float32]:
         """Resets the masked instances (all if None), reseeding them from ``seeds``; returns
         every instance's observation, shape (num_envs, obs_dim)."""
-    def step(
-        self, actions: npt.NDArray[np.float32]
-    ) -> tuple[
-        npt.NDArray[np.float32],
-        npt.NDArray[np.float64],
-        npt.NDArray[np.bool_],
-        npt.NDArray[np.bool_],
-        npt.NDArray[np.float64],
-        tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]] | None,
-    ]:
+    def step(self, actions: npt.NDArray[np.float32]) -> StepResult:
         """Steps with one action per instance; returns (obs, reward, terminated, truncated, info,
         (final_obs, final_mask) or None).
 

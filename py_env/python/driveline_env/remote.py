@@ -317,10 +317,11 @@ class RemoteBatch:
                     ca_pem=ca,
                     token=token or None,
                 )
-            except BaseException as e:
+            except _core.RpcError as e:
                 self.close()  # the batch exists already: free it
-                if isinstance(e, _core.RpcError):
-                    raise _error(e) from None
+                raise _error(e) from None
+            except BaseException:
+                self.close()
                 raise
 
     def _call(self, method: Any, request: Any) -> Any:

@@ -290,11 +290,12 @@ impl BatchEnv {
             Threads::Own(t) if t > 1 => {
                 (rayon::ThreadPoolBuilder::new().num_threads(t - 1).build().ok().map(Arc::new), t)
             }
-            Threads::Own(_) => (None, 1),
-            Threads::Shared(pool) => {
+            Threads::Shared(pool) if pool.current_num_threads() > 1 => {
                 let t = pool.current_num_threads();
                 (Some(pool), t)
             }
+            // One thread: the caller alone, no pool.
+            Threads::Own(_) | Threads::Shared(_) => (None, 1),
         };
         let blocks = n.div_ceil(LANES);
         let dim = channels.len();
@@ -404,7 +405,7 @@ impl BatchEnv {
         };
         // Chunks of whole blocks: about one per thread, none for small batches.
         let blocks = n.div_ceil(LANES);
-        let parallel = self.pool.is_some() && self.threads > 1 && n >= MIN_PARALLEL;
+        let parallel = self.pool.is_some() && n >= MIN_PARALLEL;
         let chunk_blocks = if parallel { blocks.div_ceil(self.threads * JOBS_PER_THREAD).max(1) } else { blocks };
         let ci = chunk_blocks * LANES;
         let (final_obs, final_mask) = match out.final_obs {
@@ -443,11 +444,13 @@ impl BatchEnv {
 }
 
 /// Runs `jobs` on the calling thread and up to `helpers` of the pool's threads together, each
-/// thread taking the next job no one has taken. A batch of `t` threads uses `t − 1` helpers,
-/// its whole own pool or part of a shared one (where other batches' callers work alongside). The caller works through the step instead of sleeping in it: one thread
-/// fewer to wake per step, and no idle pool thread left spinning against the caller when it goes
-/// back to Python (with `pool.install` the caller slept while the pool's `t` threads worked, and
-/// `t + 1` threads shared `t` cores between steps).
+/// thread taking the next job no one has taken. A batch of `t` threads uses `t − 1` helpers: its
+/// whole own pool, or part of a shared one (where other batches' callers work alongside).
+///
+/// The caller works through the step instead of sleeping in it: one thread fewer to wake per
+/// step, and no idle pool thread left spinning against the caller when it goes back to Python
+/// (with `pool.install` the caller slept while the pool's `t` threads worked, and `t + 1` threads
+/// shared `t` cores between steps).
 fn run_jobs(pool: &rayon::ThreadPool, helpers: usize, jobs: Vec<Job<'_>>, ctx: &Ctx<'_>) {
     let next = AtomicUsize::new(0);
     let jobs: Vec<Mutex<Job<'_>>> = jobs.into_iter().map(Mutex::new).collect();
