@@ -6,8 +6,11 @@
 //! precomputed per mode), and the drag by the trapezoidal rule on `Γd` (local error O(h³)). So the
 //! stiff −11 800 s⁻¹ mode costs nothing and the substep is limited only by mode switches: when a
 //! clutch or backlash twist leaves its region during a substep, the exit time is found (cubic
-//! Hermite estimate from the endpoint twists and rates, then Newton on the exact propagator), the
+//! Hermite estimate from the endpoint twists and rates, then Newton on the exact flow), the
 //! state is propagated exactly to it, and the rest of the substep continues in the new mode.
+//! Those partial substeps take no new exponential: each mode keeps its propagators over `h/2`,
+//! `h/4`, …, `h/2ˢ` (the squarings its exponential over `h` makes anyway), taken greedily, and a
+//! Taylor series moves the state over what is left (shorter than `h/2ˢ`, so within its reach).
 
 use nalgebra::SMatrix;
 
@@ -32,25 +35,22 @@ impl ModePropagator {
     /// The propagator of `model` in `mode` over `dt` seconds (one 10×10 matrix exponential of
     /// the system augmented with its three constant inputs).
     pub fn new(model: &Driveline, mode: Mode, dt: f64) -> Self {
-        let (a, c) = model.affine(mode);
-        // Balance first: in rad and rad/s the spring terms (K/J ~ 1e6) dwarf the kinematic ones
-        // (1), which costs the scaling-and-squaring exponential many squarings. Twists are scaled
-        // by d = sqrt(max |A_twist,speed| / max |A_speed,twist|) (e^{A} = D e^{D⁻¹AD} D⁻¹).
-        let d = balance(&a);
-        // Scale factor of variable i (twists d, speeds and the augmented inputs 1).
+        let (m, d) = augmented(model, mode, dt);
+        Self::unscaled(&expm(&m, None), d)
+    }
+
+    /// The propagators over `dt`, `dt/2`, `dt/4`, …, `dt/2ˢ` (longest first), `s` the exponential's
+    /// squarings: its intermediate squares, so no more work than [`ModePropagator::new`] and the
+    /// first entry has its bits.
+    pub fn ladder(model: &Driveline, mode: Mode, dt: f64) -> Vec<Self> {
+        let (m, d) = augmented(model, mode, dt);
+        let mut chain = Vec::new();
+        let last = expm(&m, Some(&mut chain));
+        std::iter::once(last).chain(chain.into_iter().rev()).map(|e| Self::unscaled(&e, d)).collect()
+    }
+
+    fn unscaled(e: &Aug, d: f64) -> Self {
         let sc = |i: usize| if i < 3 { d } else { 1.0 };
-        let mut m = SMatrix::<f64, 10, 10>::zeros();
-        let b = model.torque_input();
-        let dr = model.drag_input();
-        for i in 0..7 {
-            for j in 0..7 {
-                m[(i, j)] = a[(i, j)] * dt * sc(j) / sc(i);
-            }
-            m[(i, 7)] = c[i] * dt / sc(i);
-            m[(i, 8)] = b[i] * dt / sc(i);
-            m[(i, 9)] = dr[i] * dt / sc(i);
-        }
-        let e = expm(&m);
         let phi = Matrix::from_fn(|i, j| e[(i, j)] * sc(i) / sc(j));
         let col = |k: usize| State::from_fn(|i, _| e[(i, k)] * sc(i));
         Self { phi, gc: col(7), gb: col(8), gd: col(9) }
@@ -68,6 +68,30 @@ impl ModePropagator {
         pred.axpy(-0.5 * (tl1 - tl0), &self.gd, 1.0);
         pred
     }
+}
+
+/// The system of `mode` augmented with its three constant inputs (offsets, engine torque, drag)
+/// over `dt`, balanced, and its twist scale.
+fn augmented(model: &Driveline, mode: Mode, dt: f64) -> (Aug, f64) {
+    let (a, c) = model.affine(mode);
+    // Balance first: in rad and rad/s the spring terms (K/J ~ 1e6) dwarf the kinematic ones
+    // (1), which costs the scaling-and-squaring exponential many squarings. Twists are scaled
+    // by d = sqrt(max |A_twist,speed| / max |A_speed,twist|) (e^{A} = D e^{D⁻¹AD} D⁻¹).
+    let d = balance(&a);
+    // Scale factor of variable i (twists d, speeds and the augmented inputs 1).
+    let sc = |i: usize| if i < 3 { d } else { 1.0 };
+    let mut m = Aug::zeros();
+    let b = model.torque_input();
+    let dr = model.drag_input();
+    for i in 0..7 {
+        for j in 0..7 {
+            m[(i, j)] = a[(i, j)] * dt * sc(j) / sc(i);
+        }
+        m[(i, 7)] = c[i] * dt / sc(i);
+        m[(i, 8)] = b[i] * dt / sc(i);
+        m[(i, 9)] = dr[i] * dt / sc(i);
+    }
+    (m, d)
 }
 
 /// The two nonlinear elements, by the twist they act on.
@@ -104,6 +128,14 @@ const MAX_EVENTS: usize = 16;
 /// Samples of the cubic twist estimate searched for a boundary crossing.
 const SCAN_POINTS: usize = 16;
 
+/// One mode's means of moving the state by part of a substep: its propagators over `h/2`,
+/// `h/4`, …, `h/2ˢ` and its Taylor series.
+#[derive(Clone, Debug)]
+struct PartialFlow {
+    halves: Vec<ModePropagator>,
+    taylor: TaylorShift,
+}
+
 /// The production integrator: exact per-mode propagation with located mode switches.
 #[derive(Clone, Debug)]
 pub struct PiecewiseExact {
@@ -111,6 +143,8 @@ pub struct PiecewiseExact {
     h: f64,
     /// Propagators over `h`, indexed by [`Mode::index`]; `None` for modes this twin cannot reach.
     table: Vec<Option<ModePropagator>>,
+    /// What moves the state by a fraction of `h` in each mode (mode switches inside a substep).
+    partial: Vec<Option<PartialFlow>>,
     locate_events: bool,
     /// `1 / tr` (the backlash twist rate, in the hot path).
     inv_tr: f64,
@@ -122,8 +156,15 @@ impl PiecewiseExact {
 
     /// The integrator for `model` with substeps of at most `h` seconds.
     pub fn new(model: Driveline, h: f64) -> Self {
-        let table = Self::table_for(&model, h);
-        Self { model, h, table, locate_events: true, inv_tr: 1.0 / model.params.tr }
+        let mut table = vec![None; Mode::COUNT];
+        let mut partial = vec![None; Mode::COUNT];
+        for mode in model.modes() {
+            let mut ladder = ModePropagator::ladder(&model, mode, h).into_iter();
+            table[mode.index()] = ladder.next();
+            partial[mode.index()] =
+                Some(PartialFlow { halves: ladder.collect(), taylor: TaylorShift::new(&model, mode) });
+        }
+        Self { model, h, table, partial, locate_events: true, inv_tr: 1.0 / model.params.tr }
     }
 
     /// Takes each substep wholly in the mode it starts in (no switch location); only for
@@ -131,14 +172,6 @@ impl PiecewiseExact {
     pub fn without_events(mut self) -> Self {
         self.locate_events = false;
         self
-    }
-
-    fn table_for(model: &Driveline, h: f64) -> Vec<Option<ModePropagator>> {
-        let mut table = vec![None; Mode::COUNT];
-        for mode in model.modes() {
-            table[mode.index()] = Some(ModePropagator::new(model, mode, h));
-        }
-        table
     }
 
     /// The rate of change of an element's twist (a relative speed) at `x`.
@@ -187,7 +220,7 @@ impl PiecewiseExact {
             if rem <= 1e-15 * hs {
                 return;
             }
-            let end = ModePropagator::new(&self.model, mode, rem).apply(drag, x, te);
+            let end = self.flow(mode, x, te, rem);
             match self.first_exit(mode, x, &end, rem) {
                 Some(next) => exit = next,
                 None => {
@@ -197,7 +230,7 @@ impl PiecewiseExact {
             }
         }
         let rem = hs - t;
-        *x = ModePropagator::new(&self.model, mode, rem).apply(drag, x, te);
+        *x = self.flow(mode, x, te, rem);
     }
 
     /// The earliest region exit of either element on the segment `x0 → x1` of length `h`, judged
@@ -256,16 +289,43 @@ impl PiecewiseExact {
         best
     }
 
+    /// The state `t ≤ h` seconds after `x` in `mode` (te held): the mode's propagators over `h`,
+    /// `h/2`, `h/4`, … taken greedily, then the Taylor series for the rest (shorter than the
+    /// shortest of them, so within its reach). Exact as the exponential of `t` up to rounding and
+    /// the drag's trapezoidal rule (applied per piece, so no less accurate), at a few
+    /// matrix–vector products instead of a 10×10 exponential.
+    fn flow(&self, mode: Mode, x: &State, te: f64, t: f64) -> State {
+        let drag = self.model.drag_coefficient();
+        let exact = || ModePropagator::new(&self.model, mode, t).apply(drag, x, te);
+        let (Some(full), Some(part)) = (&self.table[mode.index()], &self.partial[mode.index()]) else {
+            return exact();
+        };
+        let (mut y, mut left, mut len) = (*x, t, self.h);
+        if left >= len {
+            y = full.apply(drag, &y, te);
+            left -= len;
+        }
+        for p in &part.halves {
+            len *= 0.5;
+            if left >= len {
+                y = p.apply(drag, &y, te);
+                left -= len;
+            }
+        }
+        if left == 0.0 {
+            return y;
+        }
+        part.taylor.shift(&self.model, &y, te, left).unwrap_or_else(exact)
+    }
+
     /// Propagates `x` exactly (in `mode`) to the located exit within a segment of length `rem`,
     /// refining the time by Newton's method on the exact twist; returns `(time, state)` with the
     /// twist placed on the boundary.
     fn propagate_to_exit(&self, mode: Mode, x: &State, te: f64, rem: f64, exit: Exit) -> (f64, State) {
-        let drag = self.model.drag_coefficient();
         let i = exit.element.twist_index();
         let tol = 1e-13 + 1e-10 * exit.boundary.abs();
         let mut tau = exit.s * rem;
-        let mut xe = ModePropagator::new(&self.model, mode, tau).apply(drag, x, te);
-        let mut shift: Option<TaylorShift> = None;
+        let mut xe = self.flow(mode, x, te, tau);
         for _ in 0..6 {
             let err = xe[i] - exit.boundary;
             if err.abs() <= tol {
@@ -277,12 +337,10 @@ impl PiecewiseExact {
                 break;
             }
             // Small corrections (the usual case after the cubic estimate) move the exact state
-            // by its Taylor series instead of a new matrix exponential.
-            let t = shift.get_or_insert_with(|| TaylorShift::new(&self.model, mode));
-            xe = match t.shift(&self.model, &xe, te, next - tau) {
-                Some(moved) => moved,
-                None => ModePropagator::new(&self.model, mode, next).apply(drag, x, te),
-            };
+            // by its Taylor series.
+            let shifted =
+                self.partial[mode.index()].as_ref().and_then(|p| p.taylor.shift(&self.model, &xe, te, next - tau));
+            xe = shifted.unwrap_or_else(|| self.flow(mode, x, te, next));
             tau = next;
         }
         // Place the twist on the boundary; the residual is at rounding level after convergence
@@ -301,23 +359,25 @@ type Aug = SMatrix<f64, 10, 10>;
 /// `exp` (no norm estimation of matrix powers, a lower degree) for these small balanced matrices;
 /// a test holds it to the generic one. Located switches make two of these each, so the AVX2
 /// build is taken where the CPU has it (same bits).
-fn expm(m: &Aug) -> Aug {
+///
+/// `chain`, if given, receives the squares before the last one: `e^{m/2ˢ}, …, e^{m/2}`.
+fn expm(m: &Aug, chain: Option<&mut Vec<Aug>>) -> Aug {
     #[cfg(target_arch = "x86_64")]
     if crate::cpu::avx2() {
         // SAFETY: the CPU has AVX2 (checked by `avx2`).
-        return unsafe { expm_avx2(m) };
+        return unsafe { expm_avx2(m, chain) };
     }
-    expm_portable(m)
+    expm_portable(m, chain)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn expm_avx2(m: &Aug) -> Aug {
-    expm_portable(m)
+unsafe fn expm_avx2(m: &Aug, chain: Option<&mut Vec<Aug>>) -> Aug {
+    expm_portable(m, chain)
 }
 
 #[inline(always)]
-fn expm_portable(m: &Aug) -> Aug {
+fn expm_portable(m: &Aug, mut chain: Option<&mut Vec<Aug>>) -> Aug {
     const THETA: f64 = 0.95;
     const B: [f64; 8] = [17_297_280.0, 8_648_640.0, 1_995_840.0, 277_200.0, 25_200.0, 1_512.0, 56.0, 1.0];
     let norm = (0..10).map(|j| m.column(j).abs().sum()).fold(0.0, f64::max);
@@ -337,6 +397,9 @@ fn expm_portable(m: &Aug) -> Aug {
         None => return m.exp(),
     };
     for _ in 0..s {
+        if let Some(c) = chain.as_deref_mut() {
+            c.push(r);
+        }
         r = mul(&r, &r);
     }
     r
@@ -364,38 +427,65 @@ fn mul(a: &Aug, b: &Aug) -> Aug {
 }
 
 /// Short moves of the state inside one mode by the Taylor series of the affine flow:
-/// `x(ε) = x + Σₖ εᵏ/k! Aᵏ⁻¹ f(x)`, `f` the exact derivative (drag included; its Jacobian, ~1e-4
-/// of the terms kept, is dropped). Valid while `‖Ã‖ |ε| ≤ 0.05` in the balanced coordinates of
-/// [`ModePropagator::new`], where eight terms leave a relative error below 1e-17.
+/// `x(ε) = x + Σₖ εᵏ/k! Aᵏ⁻¹ f(x)`, `f = A x + c + b·te − d·Tl(ωw)` the mode's derivative with
+/// the drag held, then the drag's change by the trapezoidal rule on `Γd(ε) = Σₖ εᵏ/k! Aᵏ⁻¹ d`,
+/// as [`ModePropagator::apply`] does. Valid while
+/// the reach `‖Ã‖ |ε| ≤ 1` in the balanced coordinates of [`ModePropagator::new`] (`‖Ã‖` the
+/// smaller of its 1- and ∞-norms); the series is cut where the bound `reachᵏ/k!` of the next term
+/// falls below 1e-17 of the move (8 terms at reach 0.05, 18 at reach 1).
+#[derive(Clone, Debug)]
 struct TaylorShift {
     a: Matrix,
-    /// `‖D⁻¹AD‖∞`.
+    c: State,
+    b: State,
+    /// `Aᵏ d` for `k < MAX_TERMS` (the drag response's series).
+    ad: Vec<State>,
+    /// `‖D⁻¹AD‖`.
     norm: f64,
 }
 
 impl TaylorShift {
-    const TERMS: usize = 8;
-    const MAX_STEP: f64 = 0.05;
+    const MAX_REACH: f64 = 1.0;
+    const TOL: f64 = 1e-17;
+    const MAX_TERMS: usize = 24;
 
     fn new(model: &Driveline, mode: Mode) -> Self {
-        let (a, _) = model.affine(mode);
+        let (a, c) = model.affine(mode);
         let d = balance(&a);
         let sc = |i: usize| if i < 3 { d } else { 1.0 };
-        let norm = (0..7).map(|i| (0..7).map(|j| (a[(i, j)] * sc(j) / sc(i)).abs()).sum::<f64>()).fold(0.0, f64::max);
-        Self { a, norm }
+        let ab = |i: usize, j: usize| (a[(i, j)] * sc(j) / sc(i)).abs();
+        let rows = (0..7).map(|i| (0..7).map(|j| ab(i, j)).sum::<f64>()).fold(0.0, f64::max);
+        let cols = (0..7).map(|j| (0..7).map(|i| ab(i, j)).sum::<f64>()).fold(0.0, f64::max);
+        let b = model.torque_input();
+        let ad = std::iter::successors(Some(model.drag_input()), |v| Some(a * v)).take(Self::MAX_TERMS).collect();
+        Self { a, c, b, ad, norm: rows.min(cols) }
     }
 
     fn shift(&self, model: &Driveline, x: &State, te: f64, eps: f64) -> Option<State> {
         let reach = self.norm * eps.abs();
-        if reach.is_nan() || reach > Self::MAX_STEP {
+        if reach.is_nan() || reach > Self::MAX_REACH {
             return None;
         }
-        let mut term = model.derivative(x, te) * eps;
+        let drag = model.drag_coefficient();
+        let w = idx::WHEEL_SPEED;
+        let tl0 = drag * x[w] * x[w].abs();
+        let mut term = (self.a * x + self.c + self.b * te - self.ad[0] * tl0) * eps;
         let mut out = x + term;
-        for k in 2..=Self::TERMS {
+        let mut gd = self.ad[0] * eps;
+        // `bound` is reachᵏ/k!, the next term's size relative to the first.
+        let (mut bound, mut coef) = (reach, eps);
+        for k in 2..=Self::MAX_TERMS {
+            bound *= reach / k as f64;
+            if bound < Self::TOL {
+                break;
+            }
             term = self.a * term * (eps / k as f64);
             out += term;
+            coef *= eps / k as f64;
+            gd.axpy(coef, &self.ad[k - 1], 1.0);
         }
+        let tl1 = drag * out[w] * out[w].abs();
+        out.axpy(-0.5 * (tl1 - tl0), &gd, 1.0);
         Some(out)
     }
 }
@@ -550,7 +640,7 @@ impl Integrator for PiecewiseExact {
 mod tests {
     use super::*;
     use crate::integrator::Rk4;
-    use crate::model::ModelKind;
+    use crate::model::{ModelKind, NX};
     use crate::params::DrivelineParams;
 
     #[test]
@@ -621,6 +711,69 @@ mod tests {
                 assert_eq!(bits(&fast), bits(&portable), "{mode:?} {dt}");
             }
         }
+    }
+
+    #[test]
+    fn ladder_halves_the_substep_and_starts_with_its_propagator() {
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Nonlinear).unwrap();
+        for mode in m.modes() {
+            let ladder = ModePropagator::ladder(&m, mode, 1e-3);
+            let full = ModePropagator::new(&m, mode, 1e-3);
+            assert!(full.phi.iter().zip(ladder[0].phi.iter()).all(|(a, b)| a.to_bits() == b.to_bits()), "{mode:?}");
+            for (k, p) in ladder.iter().enumerate() {
+                let direct = ModePropagator::new(&m, mode, 1e-3 / f64::from(1u32 << k));
+                assert!((p.phi - direct.phi).abs().max() <= 1e-12 * direct.phi.abs().max(), "{mode:?} level {k}");
+                assert!((p.gb - direct.gb).norm() <= 1e-12 * direct.gb.norm(), "{mode:?} level {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn partial_flow_matches_the_exponential_of_its_length() {
+        // The switch path's ladder-and-Taylor move against one exponential over the same time,
+        // for lengths across the ladder's levels and the Taylor remainder.
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Nonlinear).unwrap();
+        let exact = PiecewiseExact::new(m, 1e-3);
+        let mut rng = crate::rng::Rng::new(3);
+        let drag = m.drag_coefficient();
+        let mut worst = 0.0f64;
+        for mode in m.modes() {
+            for _ in 0..200 {
+                let x = State::from([
+                    rng.range(-0.02, 0.02),
+                    rng.range(-0.1, 0.1),
+                    rng.range(-0.01, 0.01),
+                    rng.range(50.0, 300.0),
+                    rng.range(50.0, 300.0),
+                    rng.range(3.0, 25.0),
+                    rng.range(3.0, 25.0),
+                ]);
+                let t = 1e-3 * rng.range(0.0, 1.0).powi(3);
+                let te = rng.range(-100.0, 300.0);
+                let ours = exact.flow(mode, &x, te, t);
+                let single = ModePropagator::new(&m, mode, t).apply(drag, &x, te);
+                // The reference: the same exact affine flow with the drag's trapezoidal rule on
+                // 256 pieces (its error is then far below either move's).
+                let piece = ModePropagator::new(&m, mode, t / 256.0);
+                let mut reference = x;
+                for _ in 0..256 {
+                    reference = piece.apply(drag, &reference, te);
+                }
+                // Scaled per variable (twists and speeds move by very different amounts), with room
+                // for the reference's own rounding over its 256 pieces.
+                for i in 0..NX {
+                    let scale = (reference[i] - x[i]).abs() + 1e-12 * x[i].abs().max(1e-3);
+                    let (e_ours, e_single) = ((ours[i] - reference[i]).abs(), (single[i] - reference[i]).abs());
+                    worst = worst.max(e_ours / (1e-9 * scale + e_single + 1e-12 * x[i].abs()));
+                    assert!(
+                        e_ours <= 1e-9 * scale + 3.0 * e_single + 1e-12 * x[i].abs(),
+                        "{mode:?} t={t:e} var {i}: error {e_ours:e} (one exponential {e_single:e}, move {scale:e})"
+                    );
+                }
+            }
+            assert_eq!(exact.flow(mode, &State::zeros(), 0.0, 0.0), State::zeros());
+        }
+        eprintln!("worst error of the partial flow against the exponential's: {worst}");
     }
 
     #[test]
