@@ -34,7 +34,8 @@ fn record(kind: u8, msg: &impl Message) -> Vec<u8> {
 fn step(actions: Vec<f32>) -> pb::StepRequest {
     pb::StepRequest {
         batch_id: String::new(),
-        actions: Some(pb::Tensor { shape: vec![actions.len() as u32], data: actions }),
+        actions: Some(pb::Tensor { shape: vec![actions.len() as u32], data: actions, ..Default::default() }),
+        ..Default::default()
     }
 }
 

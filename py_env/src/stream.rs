@@ -13,6 +13,7 @@ use std::time::Duration;
 use driveline::batch::INFO_LEN;
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
+use driveline::tensor::{f32_tensor, f32_values, f64_values};
 use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
@@ -78,11 +79,13 @@ struct Native {
 impl Native {
     fn exchange(&mut self, actions: Vec<f32>) -> Result<pb::StepResponse, Status> {
         let Native { rt, client, batch_id, token, timeout, open } = self;
-        let shape = vec![actions.len() as u32, 1];
+        let n = actions.len();
         let request = pb::StepStreamRequest {
+            // Raw tensors both ways: one copy per tensor instead of one protobuf field per value.
             step: Some(pb::StepRequest {
                 batch_id: batch_id.clone(),
-                actions: Some(pb::Tensor { shape, data: actions }),
+                actions: Some(f32_tensor(actions, n, 1, true)),
+                raw_tensors: true,
             }),
         };
         let result = rt.block_on(async {
@@ -236,8 +239,8 @@ impl PyStepStream {
         let r = response.ok_or_else(|| unavailable("the step stream is closed"))?.map_err(|s| rpc_err(&s))?;
         let (n, d) = (self.num_envs, self.obs_dim);
         let malformed = |what: &str| RpcError::new_err(("INTERNAL", format!("malformed step response: {what}")));
-        let obs = r.observations.ok_or_else(|| malformed("no observations"))?.data;
-        let info = r.info.ok_or_else(|| malformed("no info"))?.data;
+        let obs = f32_values(r.observations.ok_or_else(|| malformed("no observations"))?).map_err(|e| malformed(&e))?;
+        let info = f64_values(r.info.ok_or_else(|| malformed("no info"))?).map_err(|e| malformed(&e))?;
         let lengths_ok = obs.len() == n * d
             && r.rewards.len() == n
             && r.terminated.len() == n
@@ -246,9 +249,9 @@ impl PyStepStream {
         if !lengths_ok {
             return Err(malformed("sizes do not match the batch"));
         }
-        let finals = match r.final_observations {
-            Some(f) if f.data.len() == n * d && r.final_mask.len() == n => {
-                Some((to_2d(py, f.data, n, d)?, r.final_mask.into_pyarray(py)))
+        let finals = match r.final_observations.map(f32_values).transpose().map_err(|e| malformed(&e))? {
+            Some(f) if f.len() == n * d && r.final_mask.len() == n => {
+                Some((to_2d(py, f, n, d)?, r.final_mask.into_pyarray(py)))
             }
             Some(_) => return Err(malformed("final observations do not match the batch")),
             None => None,

@@ -52,7 +52,8 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         let step = client
             .step(pb::StepRequest {
                 batch_id: created.batch_id.clone(),
-                actions: Some(pb::Tensor { shape: vec![n, 1], data: actions }),
+                actions: Some(pb::Tensor { shape: vec![n, 1], data: actions, ..Default::default() }),
+                ..Default::default()
             })
             .await?
             .into_inner();

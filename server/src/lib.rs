@@ -39,6 +39,9 @@ pub mod proto {
     pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/driveline_descriptor.bin"));
 }
 
+#[cfg(feature = "grpc")]
+pub mod tensor;
+
 /// The types most callers need.
 pub mod prelude {
     pub use crate::batch::{BatchEnv, EnvError, StepBuffers, StepOut, Threads};

@@ -9,6 +9,7 @@ use driveline::batch::{BatchEnv, StepBuffers};
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
 use driveline::service::{ServeOptions, serve_on};
+use driveline::tensor::{f32_tensor, f32_values, f64_values};
 use serde_json::json;
 use tokio_stream::StreamExt;
 use tonic::Code;
@@ -73,16 +74,19 @@ impl Local {
     }
 }
 
+/// The response's values against the in-process step's, bit for bit, whichever tensor form
+/// (`data` or `raw`) they came in.
 fn assert_same(local: &Local, r: &pb::StepResponse, what: &str) {
     let b = &local.out;
-    assert_eq!(r.observations.as_ref().unwrap().data, b.obs, "{what}: observations");
+    let obs = |t: &Option<pb::Tensor>| f32_values(t.clone().unwrap()).unwrap();
+    assert_eq!(obs(&r.observations), b.obs, "{what}: observations");
     assert_eq!(r.rewards, b.reward, "{what}: rewards");
     assert_eq!(r.terminated, b.terminated, "{what}: terminated");
     assert_eq!(r.truncated, b.truncated, "{what}: truncated");
-    assert_eq!(r.info.as_ref().unwrap().data, b.info, "{what}: info");
+    assert_eq!(f64_values(r.info.clone().unwrap()).unwrap(), b.info, "{what}: info");
     assert_eq!(r.final_mask, b.final_mask, "{what}: final mask");
     if b.final_mask.iter().any(|m| *m) {
-        assert_eq!(r.final_observations.as_ref().unwrap().data, b.final_obs, "{what}: final obs");
+        assert_eq!(obs(&r.final_observations), b.final_obs, "{what}: final obs");
     }
 }
 
@@ -110,13 +114,12 @@ async fn parity_with_in_process_unary_and_streaming() {
             local.env.reset(None, None, &mut obs).unwrap();
             assert_eq!(reset.into_inner().observations.unwrap().data, obs);
             let steps = 60; // over two autoresets
+            // Both tensor forms: raw responses on odd steps, raw actions on every third.
             let requests: Vec<pb::StepRequest> = (0..steps)
                 .map(|k| pb::StepRequest {
                     batch_id: id.clone(),
-                    actions: Some(pb::Tensor {
-                        shape: vec![n as u32, 1],
-                        data: (0..n).map(|i| action(k, i)).collect(),
-                    }),
+                    actions: Some(f32_tensor((0..n).map(|i| action(k, i)).collect(), n, 1, k % 3 == 0)),
+                    raw_tensors: k % 2 == 1,
                 })
                 .collect();
             let responses: Vec<pb::StepResponse> = if streaming {
@@ -138,8 +141,11 @@ async fn parity_with_in_process_unary_and_streaming() {
             assert_eq!(responses.len(), steps);
             let mut ended = 0;
             for (k, r) in responses.iter().enumerate() {
-                local.step(&requests[k].actions.as_ref().unwrap().data);
+                local.step(&f32_values(requests[k].actions.clone().unwrap()).unwrap());
                 assert_same(&local, r, &format!("{task} streaming={streaming} step {k}"));
+                let raw = requests[k].raw_tensors;
+                assert_eq!(r.observations.as_ref().unwrap().raw.is_empty(), !raw, "step {k}: form of observations");
+                assert_eq!(r.info.as_ref().unwrap().data.is_empty(), raw, "step {k}: form of info");
                 ended += r.truncated.iter().filter(|t| **t).count();
             }
             assert_eq!(ended, 2 * n, "two episode ends per instance");
@@ -161,7 +167,8 @@ async fn errors_map_to_status_codes_and_spare_other_batches() {
     c.reset(pb::ResetRequest { batch_id: good.clone(), ..Default::default() }).await.unwrap();
     let step = |id: &str, data: Vec<f32>, shape: Vec<u32>| pb::StepRequest {
         batch_id: id.into(),
-        actions: Some(pb::Tensor { shape, data }),
+        actions: Some(pb::Tensor { shape, data, ..Default::default() }),
+        ..Default::default()
     };
     let code = |r: Result<tonic::Response<pb::StepResponse>, tonic::Status>| r.unwrap_err();
     let e = code(c.step(step("b-nope", vec![0.0; 4], vec![4, 1])).await);
@@ -173,8 +180,27 @@ async fn errors_map_to_status_codes_and_spare_other_batches() {
     let e = code(c.step(step(&good, vec![0.0, f32::NAN, 0.0, 0.0], vec![4, 1])).await);
     assert_eq!(e.code(), Code::InvalidArgument);
     assert!(e.message().contains("finite"));
-    let e = code(c.step(pb::StepRequest { batch_id: good.clone(), actions: None }).await);
+    let e = code(c.step(pb::StepRequest { batch_id: good.clone(), actions: None, ..Default::default() }).await);
     assert_eq!(e.code(), Code::InvalidArgument);
+    // Raw actions: both forms at once, bytes that are not whole values, a wrong count, NaN.
+    let raw = |data: Vec<f32>, raw: Vec<u8>| pb::StepRequest {
+        batch_id: good.clone(),
+        actions: Some(pb::Tensor { shape: vec![4, 1], data, raw }),
+        ..Default::default()
+    };
+    for (req, needle) in [
+        (raw(vec![0.0; 4], vec![0; 16]), "both data and raw"),
+        (raw(vec![], vec![0; 15]), "15 bytes"),
+        (raw(vec![], vec![0; 12]), "actions"),
+        (raw(vec![], [0.0f32, 0.0, f32::NAN, 0.0].iter().flat_map(|v| v.to_le_bytes()).collect()), "finite"),
+    ] {
+        let e = code(c.step(req).await);
+        assert_eq!(e.code(), Code::InvalidArgument);
+        assert!(e.message().contains(needle), "{needle}: {}", e.message());
+    }
+    // The batch is untouched by all of that and steps on, raw.
+    let ok = c.step(raw(vec![], vec![0; 16])).await.unwrap().into_inner();
+    assert_eq!(ok.rewards.len(), 4);
     let bad_config = |config: pb::BatchConfig| pb::CreateBatchRequest {
         task: "TipIn-v0".into(),
         num_envs: 2,
@@ -261,7 +287,12 @@ async fn eight_concurrent_clients_get_correct_results() {
                 let r = c
                     .step(pb::StepRequest {
                         batch_id: id.clone(),
-                        actions: Some(pb::Tensor { shape: vec![n as u32, 1], data: data.clone() }),
+                        actions: Some(pb::Tensor {
+                            shape: vec![n as u32, 1],
+                            data: data.clone(),
+                            ..Default::default()
+                        }),
+                        ..Default::default()
                     })
                     .await
                     .unwrap()
@@ -373,7 +404,9 @@ async fn bearer_token_is_required_when_configured() {
     let created = c.create_batch(right).await.unwrap().into_inner();
     assert!(!created.batch_id.is_empty());
     // Streams are checked too.
-    let req = pb::StepStreamRequest { step: Some(pb::StepRequest { batch_id: created.batch_id, actions: None }) };
+    let req = pb::StepStreamRequest {
+        step: Some(pb::StepRequest { batch_id: created.batch_id, actions: None, ..Default::default() }),
+    };
     let err = c.step_stream(tokio_stream::iter(vec![req])).await.unwrap_err();
     assert_eq!(err.code(), Code::Unauthenticated);
     // Health checking stays open (load balancers probe without credentials).
@@ -395,15 +428,16 @@ async fn batches_beyond_the_message_limit_are_refused_at_creation() {
     assert!(most > 1000, "{most}");
     let id = c.create_batch(create(most)).await.unwrap().into_inner().batch_id;
     c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
-    let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize] };
-    c.step(pb::StepRequest { batch_id: id.clone(), actions: Some(actions) }).await.unwrap();
+    let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize], ..Default::default() };
+    c.step(pb::StepRequest { batch_id: id.clone(), actions: Some(actions), ..Default::default() }).await.unwrap();
     // A request above the limit: RESOURCE_EXHAUSTED, and the batch steps on.
-    let huge = pb::Tensor { shape: vec![most, 1], data: vec![0.0; 1 << 19] };
-    let err = c.step(pb::StepRequest { batch_id: id.clone(), actions: Some(huge) }).await.unwrap_err();
+    let huge = pb::Tensor { shape: vec![most, 1], data: vec![0.0; 1 << 19], ..Default::default() };
+    let err =
+        c.step(pb::StepRequest { batch_id: id.clone(), actions: Some(huge), ..Default::default() }).await.unwrap_err();
     assert_eq!(err.code(), Code::ResourceExhausted, "{err:?}");
     assert!(err.message().contains("decoded message length too large"), "{}", err.message());
-    let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize] };
-    c.step(pb::StepRequest { batch_id: id, actions: Some(actions) }).await.unwrap();
+    let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize], ..Default::default() };
+    c.step(pb::StepRequest { batch_id: id, actions: Some(actions), ..Default::default() }).await.unwrap();
 }
 
 /// A bounded load test: 32 concurrent clients create, step and close batches for a fixed time;
@@ -441,8 +475,13 @@ async fn thirty_two_clients_under_load_lose_nothing() {
                 assert_eq!(reset.into_inner().observations.unwrap().data, obs);
                 for k in 0..15 {
                     let data: Vec<f32> = (0..n).map(|i| action(k, i)).collect();
-                    let actions = Some(pb::Tensor { shape: vec![n as u32, 1], data: data.clone() });
-                    let r = c.step(pb::StepRequest { batch_id: id.clone(), actions }).await.unwrap().into_inner();
+                    let actions =
+                        Some(pb::Tensor { shape: vec![n as u32, 1], data: data.clone(), ..Default::default() });
+                    let r = c
+                        .step(pb::StepRequest { batch_id: id.clone(), actions, ..Default::default() })
+                        .await
+                        .unwrap()
+                        .into_inner();
                     local.step(&data);
                     assert_same(&local, &r, &format!("client {client_id} round {round} step {k}"));
                     served += 1;
@@ -517,7 +556,12 @@ async fn a_batch_saved_on_one_server_continues_bit_exactly_on_another() {
     };
     let step = |id: &str, k: usize| pb::StepRequest {
         batch_id: id.into(),
-        actions: Some(pb::Tensor { shape: vec![n as u32, 1], data: (0..n).map(|i| action(k, i)).collect() }),
+        actions: Some(pb::Tensor {
+            shape: vec![n as u32, 1],
+            data: (0..n).map(|i| action(k, i)).collect(),
+            ..Default::default()
+        }),
+        ..Default::default()
     };
     let ida = ca.create_batch(create(7)).await.unwrap().into_inner().batch_id;
     let idb = cb.create_batch(create(8)).await.unwrap().into_inner().batch_id;

@@ -204,6 +204,15 @@ def spec_dict(spec: pb.EnvSpec) -> dict[str, Any]:
 
 
 def _array(t: pb.Tensor | pb.DoubleTensor, dtype: type) -> np.ndarray:
+    """A tensor's values in either wire form (``raw``: little-endian bytes; ``data``: one field each)."""
+    if t.raw:
+        if t.data:
+            raise ConnectionError("malformed tensor from the server: both data and raw are set")
+        wire = np.dtype(dtype).newbyteorder("<")
+        if len(t.raw) % wire.itemsize:
+            raise ConnectionError(f"malformed tensor from the server: {len(t.raw)} raw bytes")
+        # A native-order, writable copy (as the in-process arrays are).
+        return np.frombuffer(t.raw, dtype=wire).astype(dtype).reshape(tuple(t.shape))
     return np.asarray(t.data, dtype=dtype).reshape(tuple(t.shape))
 
 
@@ -359,10 +368,11 @@ class RemoteBatch:
                 return self._native.step(flat)
             except _core.RpcError as e:
                 raise _error(e) from None
-        # Through a list: protobuf converts a NumPy array element by element (10× slower at N = 1024);
-        # float32 → Python float → float32 is exact.
-        data = np.asarray(actions, dtype=np.float32).ravel().tolist()
-        req = pb.StepRequest(batch_id=self.batch_id, actions=pb.Tensor(shape=[len(actions), 1], data=data))
+        # Raw tensors both ways: one bytes copy instead of a protobuf field per value.
+        raw = np.ascontiguousarray(actions, dtype="<f4").tobytes()
+        req = pb.StepRequest(
+            batch_id=self.batch_id, actions=pb.Tensor(shape=[len(actions), 1], raw=raw), raw_tensors=True
+        )
         with self._lock:
             resp = self._call(self._stub.Step, req)
         finals = None

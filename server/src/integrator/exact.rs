@@ -539,28 +539,45 @@ impl HermiteHull {
     }
 }
 
-/// The first s in (0, 1] where `q(s) > 0`, taking s = 0 as inside; found by sampling then bisection
-/// to 1e-9 (Newton on the exact flow refines it).
+/// The first s in (0, 1] where `q(s) > 0`, taking s = 0 as inside; found by sampling, then to
+/// 1e-9 by the Illinois variant of false position on the bracketing interval (a handful of
+/// evaluations where bisection takes ~26), falling back to the midpoint where false position
+/// would not shrink the interval. Newton on the exact flow refines it.
 fn first_positive(q: impl Fn(f64) -> f64) -> Option<f64> {
     let mut lo = 0.0;
+    let mut q_lo = q(0.0).min(0.0);
     for k in 1..=SCAN_POINTS {
-        let hi = k as f64 / SCAN_POINTS as f64;
-        if q(hi) > 0.0 {
-            let mut hi = hi;
+        let mut hi = k as f64 / SCAN_POINTS as f64;
+        let mut q_hi = q(hi);
+        if q_hi > 0.0 {
+            // +1 after moving `hi`, −1 after moving `lo` (Illinois halves the stale end's value).
+            let mut side = 0;
             for _ in 0..60 {
-                let mid = 0.5 * (lo + hi);
-                if q(mid) > 0.0 {
-                    hi = mid;
-                } else {
-                    lo = mid;
-                }
                 if hi - lo < 1e-9 {
                     break;
+                }
+                let mut s = lo - q_lo * (hi - lo) / (q_hi - q_lo);
+                if !(s > lo && s < hi) {
+                    s = 0.5 * (lo + hi);
+                }
+                let v = q(s);
+                if v > 0.0 {
+                    (hi, q_hi) = (s, v);
+                    if side == 1 {
+                        q_lo *= 0.5;
+                    }
+                    side = 1;
+                } else {
+                    (lo, q_lo) = (s, v.min(0.0));
+                    if side == -1 {
+                        q_hi *= 0.5;
+                    }
+                    side = -1;
                 }
             }
             return Some(hi);
         }
-        lo = hi;
+        (lo, q_lo) = (hi, q_hi.min(0.0));
     }
     None
 }
@@ -786,6 +803,30 @@ mod tests {
         for s in [0.1, 0.5, 0.77] {
             assert!((hermite(f(0.0), df(0.0), f(1.0), df(1.0), s) - f(s)).abs() < 1e-14);
         }
+    }
+
+    #[test]
+    fn first_positive_finds_the_first_crossing() {
+        // Random cubics against a plain bisection from the same first positive sample.
+        let mut rng = crate::rng::Rng::new(9);
+        let mut found = 0;
+        for _ in 0..20_000 {
+            let (g0, g1) = (rng.range(-1.0, 0.0), rng.range(-1.0, 1.0));
+            let (d0, d1) = (rng.range(-4.0, 4.0), rng.range(-4.0, 4.0));
+            let q = |s: f64| hermite(g0, d0, g1, d1, s);
+            let first_sample = (1..=SCAN_POINTS).map(|k| k as f64 / SCAN_POINTS as f64).find(|&s| q(s) > 0.0);
+            let got = first_positive(q);
+            assert_eq!(got.is_some(), first_sample.is_some());
+            let (Some(s), Some(hi)) = (got, first_sample) else { continue };
+            found += 1;
+            let (mut a, mut b) = (hi - 1.0 / SCAN_POINTS as f64, hi);
+            while b - a > 1e-13 {
+                let m = 0.5 * (a + b);
+                if q(m) > 0.0 { b = m } else { a = m }
+            }
+            assert!(q(s) > 0.0 && (s - b).abs() < 2e-9, "{s} vs {b}");
+        }
+        assert!(found > 5_000, "{found}");
     }
 
     #[test]

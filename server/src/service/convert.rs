@@ -214,13 +214,3 @@ pub fn input_from_proto(input: Option<&pb::simulate_request::Input>) -> Result<I
     profile.validate().map_err(|e| Status::invalid_argument(e.to_string()))?;
     Ok(profile)
 }
-
-/// A row-major float32 tensor.
-pub fn tensor(data: Vec<f32>, rows: usize, cols: usize) -> pb::Tensor {
-    pb::Tensor { shape: vec![rows as u32, cols as u32], data }
-}
-
-/// A row-major float64 tensor.
-pub fn double_tensor(data: Vec<f64>, rows: usize, cols: usize) -> pb::DoubleTensor {
-    pb::DoubleTensor { shape: vec![rows as u32, cols as u32], data }
-}

@@ -16,7 +16,7 @@ use std::sync::Arc;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-use self::convert::{config_to_json, double_tensor, input_from_proto, spec_to_proto, tensor};
+use self::convert::{config_to_json, input_from_proto, spec_to_proto};
 use self::registry::Entry;
 pub use self::registry::Registry;
 pub use self::server::{ServeOptions, TlsIdentity, serve, serve_on, shutdown_signal};
@@ -25,6 +25,7 @@ use crate::batch::{INFO_LEN, StepBuffers};
 use crate::proto as pb;
 use crate::proto::driveline_env_server::DrivelineEnv;
 use crate::tasks::TaskConfig;
+use crate::tensor::{f32_tensor, f32_values, f64_tensor};
 
 /// The service: shared state only.
 #[derive(Clone)]
@@ -74,18 +75,20 @@ fn step_batch(entry: &Entry, req: pb::StepRequest) -> Result<pb::StepResponse, S
             actions.shape
         )));
     }
+    let values = f32_values(actions).map_err(|e| Status::invalid_argument(format!("actions: {e}")))?;
+    let raw = req.raw_tensors;
     let mut env = entry.lock();
     let d = env.obs_dim();
     let mut b = StepBuffers::for_env(&env);
-    env.step(&actions.data, b.out()).map_err(env_status)?;
+    env.step(&values, b.out()).map_err(env_status)?;
     let same_step = !b.final_mask.is_empty();
     Ok(pb::StepResponse {
-        observations: Some(tensor(b.obs, n, d)),
+        observations: Some(f32_tensor(b.obs, n, d, raw)),
         rewards: b.reward,
         terminated: b.terminated,
         truncated: b.truncated,
-        info: Some(double_tensor(b.info, n, INFO_LEN)),
-        final_observations: same_step.then(|| tensor(b.final_obs, n, d)),
+        info: Some(f64_tensor(b.info, n, INFO_LEN, raw)),
+        final_observations: same_step.then(|| f32_tensor(b.final_obs, n, d, raw)),
         final_mask: b.final_mask,
     })
 }
@@ -125,7 +128,7 @@ impl DrivelineEnv for DrivelineService {
             let mask = (!req.reset_mask.is_empty()).then_some(req.reset_mask.as_slice());
             let mut obs = vec![0.0f32; n * d];
             env.reset(seeds, mask, &mut obs).map_err(env_status)?;
-            Ok(tensor(obs, n, d))
+            Ok(f32_tensor(obs, n, d, false))
         })
         .await?;
         Ok(Response::new(pb::ResetResponse { observations: Some(obs) }))
@@ -269,7 +272,7 @@ impl DrivelineEnv for DrivelineService {
         Ok(Response::new(pb::SimulateResponse {
             columns: cols.iter().map(|c| c.0.into()).collect(),
             units: cols.iter().map(|c| c.1.into()).collect(),
-            data: Some(double_tensor(data, rows, cols.len())),
+            data: Some(f64_tensor(data, rows, cols.len(), false)),
         }))
     }
 }

@@ -29,20 +29,24 @@ OBSERVE_DEFAULT: Observe
 OBSERVE_FULL: Observe
 
 class Tensor(_message.Message):
-    __slots__ = ("shape", "data")
+    __slots__ = ("shape", "data", "raw")
     SHAPE_FIELD_NUMBER: _ClassVar[int]
     DATA_FIELD_NUMBER: _ClassVar[int]
+    RAW_FIELD_NUMBER: _ClassVar[int]
     shape: _containers.RepeatedScalarFieldContainer[int]
     data: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, shape: _Optional[_Iterable[int]] = ..., data: _Optional[_Iterable[float]] = ...) -> None: ...
+    raw: bytes
+    def __init__(self, shape: _Optional[_Iterable[int]] = ..., data: _Optional[_Iterable[float]] = ..., raw: _Optional[bytes] = ...) -> None: ...
 
 class DoubleTensor(_message.Message):
-    __slots__ = ("shape", "data")
+    __slots__ = ("shape", "data", "raw")
     SHAPE_FIELD_NUMBER: _ClassVar[int]
     DATA_FIELD_NUMBER: _ClassVar[int]
+    RAW_FIELD_NUMBER: _ClassVar[int]
     shape: _containers.RepeatedScalarFieldContainer[int]
     data: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, shape: _Optional[_Iterable[int]] = ..., data: _Optional[_Iterable[float]] = ...) -> None: ...
+    raw: bytes
+    def __init__(self, shape: _Optional[_Iterable[int]] = ..., data: _Optional[_Iterable[float]] = ..., raw: _Optional[bytes] = ...) -> None: ...
 
 class ChannelSpec(_message.Message):
     __slots__ = ("name", "unit", "low", "high", "doc")
@@ -280,12 +284,14 @@ class ResetResponse(_message.Message):
     def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
 
 class StepRequest(_message.Message):
-    __slots__ = ("batch_id", "actions")
+    __slots__ = ("batch_id", "actions", "raw_tensors")
     BATCH_ID_FIELD_NUMBER: _ClassVar[int]
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    RAW_TENSORS_FIELD_NUMBER: _ClassVar[int]
     batch_id: str
     actions: Tensor
-    def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
+    raw_tensors: bool
+    def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ..., raw_tensors: _Optional[bool] = ...) -> None: ...
 
 class StepResponse(_message.Message):
     __slots__ = ("observations", "rewards", "terminated", "truncated", "info", "final_observations", "final_mask")
