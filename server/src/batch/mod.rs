@@ -38,9 +38,6 @@ pub const INFO_LEN: usize = INFO_FIELDS.len();
 pub const MAX_ENVS: usize = 1 << 24;
 /// Batches smaller than this run on the calling thread (no thread wake-ups for tiny batches).
 const MIN_PARALLEL: usize = 128;
-/// Jobs a step is split into per worker thread: enough for work stealing to even out instances
-/// that cost more (mode switches), few enough that scheduling stays small against the work.
-const JOBS_PER_THREAD: usize = 8;
 
 /// A batch request that cannot be served; the batch is unchanged.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -403,32 +400,39 @@ impl BatchEnv {
             comp: self.comp.as_deref(),
             sub: &self.sub,
         };
-        // Chunks of whole blocks: about one per thread, none for small batches.
+        // Jobs of whole blocks, none for small batches.
         let blocks = n.div_ceil(LANES);
         let parallel = self.pool.is_some() && n >= MIN_PARALLEL;
-        let chunk_blocks = if parallel { blocks.div_ceil(self.threads * JOBS_PER_THREAD).max(1) } else { blocks };
-        let ci = chunk_blocks * LANES;
-        let (final_obs, final_mask) = match out.final_obs {
+        let sizes = if parallel { guided_sizes(blocks, self.threads) } else { vec![blocks] };
+        let (mut final_obs, mut final_mask) = match out.final_obs {
             Some((o, m)) => (Some(o), Some(m)),
             None => (None, None),
         };
-        let mut final_obs_chunks = final_obs.map(|o| o.chunks_mut(ci * d));
-        let mut final_mask_chunks = final_mask.map(|m| m.chunks_mut(ci));
-        let mut jobs: Vec<Job<'_>> = Vec::with_capacity(blocks.div_ceil(chunk_blocks));
-        for (((((((state, inst), act), obs), last), rew), (term, trunc)), info) in self
-            .state
-            .chunks_mut(chunk_blocks * NX * LANES)
-            .zip(self.inst.chunks_mut(ci))
-            .zip(actions.chunks(ci))
-            .zip(out.obs.chunks_mut(ci * d))
-            .zip(self.last_obs.chunks_mut(ci * d))
-            .zip(out.reward.chunks_mut(ci))
-            .zip(out.terminated.chunks_mut(ci).zip(out.truncated.chunks_mut(ci)))
-            .zip(out.info.chunks_mut(ci * INFO_LEN))
-        {
-            let final_obs = final_obs_chunks.as_mut().and_then(Iterator::next);
-            let final_mask = final_mask_chunks.as_mut().and_then(Iterator::next);
-            jobs.push(Job { state, inst, act, obs, last, rew, term, trunc, info, final_obs, final_mask });
+        let (mut state, mut inst, mut act) = (&mut self.state[..], &mut self.inst[..], actions);
+        let (mut obs, mut last, mut rew) = (out.obs, &mut self.last_obs[..], out.reward);
+        let (mut term, mut trunc, mut info) = (out.terminated, out.truncated, out.info);
+        let mut jobs: Vec<Job<'_>> = Vec::with_capacity(sizes.len());
+        let mut first = 0;
+        for b in sizes {
+            // Instances [first, end) of this job's blocks (the last block may be partial).
+            let end = ((first / LANES + b) * LANES).min(n);
+            let k = end - first;
+            let (a, rest) = act.split_at(k);
+            act = rest;
+            jobs.push(Job {
+                state: split(&mut state, b * NX * LANES),
+                inst: split(&mut inst, k),
+                act: a,
+                obs: split(&mut obs, k * d),
+                last: split(&mut last, k * d),
+                rew: split(&mut rew, k),
+                term: split(&mut term, k),
+                trunc: split(&mut trunc, k),
+                info: split(&mut info, k * INFO_LEN),
+                final_obs: final_obs.as_mut().map(|o| split(o, k * d)),
+                final_mask: final_mask.as_mut().map(|m| split(m, k)),
+            });
+            first = end;
         }
         match (&self.pool, parallel) {
             (Some(pool), true) => run_jobs(pool, self.threads - 1, jobs, &ctx),
@@ -441,6 +445,28 @@ impl BatchEnv {
     pub fn state_of(&self, i: usize) -> Option<State> {
         (i < self.n).then(|| load_state(&self.state, i))
     }
+}
+
+/// Block counts of a parallel step's jobs, largest first (guided scheduling): each takes a
+/// `1/(2t)` share of the blocks left, down to single blocks, so the threads finish within about
+/// one block of each other without many small jobs (15 jobs for 1024 instances on 2 threads).
+fn guided_sizes(blocks: usize, threads: usize) -> Vec<usize> {
+    let mut sizes = Vec::new();
+    let mut left = blocks;
+    while left > 0 {
+        let b = (left / (2 * threads.max(1))).max(1);
+        sizes.push(b);
+        left -= b;
+    }
+    sizes
+}
+
+/// The first `k` elements of `*s`, leaving the rest in `*s`.
+fn split<'a, T>(s: &mut &'a mut [T], k: usize) -> &'a mut [T] {
+    let all = std::mem::take(s);
+    let (head, tail) = all.split_at_mut(k.min(all.len()));
+    *s = tail;
+    head
 }
 
 /// Runs `jobs` on the calling thread and up to `helpers` of the pool's threads together, each

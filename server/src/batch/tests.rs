@@ -550,3 +550,16 @@ fn step_writes_every_output_element() {
         }
     }
 }
+
+#[test]
+fn guided_jobs_cover_the_blocks_largest_first() {
+    for (blocks, threads) in [(8, 2), (64, 2), (256, 2), (65_536, 2), (100, 3), (1, 2)] {
+        let sizes = super::guided_sizes(blocks, threads);
+        assert_eq!(sizes.iter().sum::<usize>(), blocks);
+        assert!(sizes.windows(2).all(|w| w[0] >= w[1]), "{sizes:?}");
+        assert_eq!(*sizes.last().unwrap(), 1, "{sizes:?}");
+        // A few dozen jobs at most: scheduling stays small against the work.
+        assert!(sizes.len() <= 2 * threads + 4 * threads * (blocks as f64).log2().ceil() as usize, "{sizes:?}");
+    }
+    assert_eq!(super::guided_sizes(64, 2), [16, 12, 9, 6, 5, 4, 3, 2, 1, 1, 1, 1, 1, 1, 1]);
+}
