@@ -215,7 +215,7 @@ def main() -> int:
         # Best of interleaved runs each: the ratio of two noisy rates is noisier still. Below the
         # engine's parallel threshold both run the same code on the calling thread, so their ratio
         # is pure noise: more, shorter runs there.
-        reps, each = (3, t / 2) if n >= 1024 else (7, t / 4)
+        reps, each = (3, t / 2) if n >= 1024 else (11, t / 4)
         runs = [(vector_rate(n, each, threads=1), vector_rate(n, each, threads=2)) for _ in range(reps)]
         one, two = max(r[0] for r in runs), max(r[1] for r in runs)
         target = "≥ 1.8×" if n >= 1024 else "no loss (≥ 0.95×)"
