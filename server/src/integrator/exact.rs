@@ -9,8 +9,11 @@
 //! Hermite estimate from the endpoint twists and rates, then Newton on the exact flow), the
 //! state is propagated exactly to it, and the rest of the substep continues in the new mode.
 //! Those partial substeps take no new exponential: each mode keeps its propagators over `h/2`,
-//! `h/4`, …, `h/2ˢ` (the squarings its exponential over `h` makes anyway), taken greedily, and a
-//! Taylor series moves the state over what is left (shorter than `h/2ˢ`, so within its reach).
+//! `h/4`, …, `h/2ˢ` (the squarings its exponential over `h` makes anyway; kept from the mode's
+//! first switch on), taken greedily, and a Taylor series moves the state over what is left
+//! (shorter than `h/2ˢ`, so within its reach).
+
+use std::sync::OnceLock;
 
 use nalgebra::SMatrix;
 
@@ -143,8 +146,10 @@ pub struct PiecewiseExact {
     h: f64,
     /// Propagators over `h`, indexed by [`Mode::index`]; `None` for modes this twin cannot reach.
     table: Vec<Option<ModePropagator>>,
-    /// What moves the state by a fraction of `h` in each mode (mode switches inside a substep).
-    partial: Vec<Option<PartialFlow>>,
+    /// What moves the state by a fraction of `h` in each mode (mode switches inside a substep),
+    /// built on the first switch in the mode: an instance with randomised parameters owns its
+    /// integrator, and these are ~5 KB a mode against the 0.6 KB of its propagator.
+    partial: Vec<OnceLock<PartialFlow>>,
     locate_events: bool,
     /// `1 / tr` (the backlash twist rate, in the hot path).
     inv_tr: f64,
@@ -157,14 +162,21 @@ impl PiecewiseExact {
     /// The integrator for `model` with substeps of at most `h` seconds.
     pub fn new(model: Driveline, h: f64) -> Self {
         let mut table = vec![None; Mode::COUNT];
-        let mut partial = vec![None; Mode::COUNT];
         for mode in model.modes() {
-            let mut ladder = ModePropagator::ladder(&model, mode, h).into_iter();
-            table[mode.index()] = ladder.next();
-            partial[mode.index()] =
-                Some(PartialFlow { halves: ladder.collect(), taylor: TaylorShift::new(&model, mode) });
+            table[mode.index()] = Some(ModePropagator::new(&model, mode, h));
         }
+        let partial = (0..Mode::COUNT).map(|_| OnceLock::new()).collect();
         Self { model, h, table, partial, locate_events: true, inv_tr: 1.0 / model.params.tr }
+    }
+
+    /// The partial flow of `mode` (`None` for modes this twin cannot reach).
+    fn partial(&self, mode: Mode) -> Option<&PartialFlow> {
+        self.table[mode.index()].as_ref()?;
+        Some(self.partial[mode.index()].get_or_init(|| {
+            // The ladder's first entry is the table's propagator (same bits); the rest are kept.
+            let halves = ModePropagator::ladder(&self.model, mode, self.h).into_iter().skip(1).collect();
+            PartialFlow { halves, taylor: TaylorShift::new(&self.model, mode) }
+        }))
     }
 
     /// Takes each substep wholly in the mode it starts in (no switch location); only for
@@ -297,7 +309,7 @@ impl PiecewiseExact {
     fn flow(&self, mode: Mode, x: &State, te: f64, t: f64) -> State {
         let drag = self.model.drag_coefficient();
         let exact = || ModePropagator::new(&self.model, mode, t).apply(drag, x, te);
-        let (Some(full), Some(part)) = (&self.table[mode.index()], &self.partial[mode.index()]) else {
+        let (Some(full), Some(part)) = (&self.table[mode.index()], self.partial(mode)) else {
             return exact();
         };
         let (mut y, mut left, mut len) = (*x, t, self.h);
@@ -338,8 +350,7 @@ impl PiecewiseExact {
             }
             // Small corrections (the usual case after the cubic estimate) move the exact state
             // by its Taylor series.
-            let shifted =
-                self.partial[mode.index()].as_ref().and_then(|p| p.taylor.shift(&self.model, &xe, te, next - tau));
+            let shifted = self.partial(mode).and_then(|p| p.taylor.shift(&self.model, &xe, te, next - tau));
             xe = shifted.unwrap_or_else(|| self.flow(mode, x, te, next));
             tau = next;
         }
