@@ -7,55 +7,48 @@ use crate::proto as pb;
 
 /// A row-major float32 tensor of `rows × cols`, in `raw` form if `raw`.
 pub fn f32_tensor(data: Vec<f32>, rows: usize, cols: usize, raw: bool) -> pb::Tensor {
-    let shape = vec![rows as u32, cols as u32];
-    if raw {
-        pb::Tensor { shape, data: Vec::new(), raw: to_le(&data, |v: &f32| v.to_le_bytes()) }
-    } else {
-        pb::Tensor { shape, data, raw: Vec::new() }
-    }
+    let (data, raw) = encode(data, raw, f32::to_le_bytes);
+    pb::Tensor { shape: vec![rows as u32, cols as u32], data, raw }
 }
 
 /// A row-major float64 tensor of `rows × cols`, in `raw` form if `raw`.
 pub fn f64_tensor(data: Vec<f64>, rows: usize, cols: usize, raw: bool) -> pb::DoubleTensor {
-    let shape = vec![rows as u32, cols as u32];
-    if raw {
-        pb::DoubleTensor { shape, data: Vec::new(), raw: to_le(&data, |v: &f64| v.to_le_bytes()) }
-    } else {
-        pb::DoubleTensor { shape, data, raw: Vec::new() }
-    }
+    let (data, raw) = encode(data, raw, f64::to_le_bytes);
+    pb::DoubleTensor { shape: vec![rows as u32, cols as u32], data, raw }
 }
 
 /// A tensor's values, whichever form it came in; an error names what is wrong (both forms set,
 /// or raw bytes that are not whole values).
 pub fn f32_values(t: pb::Tensor) -> Result<Vec<f32>, String> {
-    match (t.data.is_empty(), t.raw.is_empty()) {
-        (_, true) => Ok(t.data),
-        (true, false) => from_le(&t.raw, f32::from_le_bytes),
-        (false, false) => Err(BOTH.into()),
-    }
+    decode(t.data, &t.raw, f32::from_le_bytes)
 }
 
 /// A float64 tensor's values, whichever form it came in (see [`f32_values`]).
 pub fn f64_values(t: pb::DoubleTensor) -> Result<Vec<f64>, String> {
-    match (t.data.is_empty(), t.raw.is_empty()) {
-        (_, true) => Ok(t.data),
-        (true, false) => from_le(&t.raw, f64::from_le_bytes),
-        (false, false) => Err(BOTH.into()),
-    }
+    decode(t.data, &t.raw, f64::from_le_bytes)
 }
 
-const BOTH: &str = "both data and raw are set (send one)";
-
-fn to_le<T, const W: usize>(values: &[T], f: fn(&T) -> [u8; W]) -> Vec<u8> {
+/// The `(data, raw)` fields of `values`: one of them filled, as `raw` asks.
+fn encode<T: Copy, const W: usize>(values: Vec<T>, raw: bool, f: fn(T) -> [u8; W]) -> (Vec<T>, Vec<u8>) {
+    if !raw {
+        return (values, Vec::new());
+    }
     // Into a sized buffer chunk by chunk: the compiler makes this a plain copy on little-endian hosts.
     let mut out = vec![0u8; values.len() * W];
-    for (c, v) in out.chunks_exact_mut(W).zip(values) {
+    for (c, &v) in out.chunks_exact_mut(W).zip(&values) {
         c.copy_from_slice(&f(v));
     }
-    out
+    (Vec::new(), out)
 }
 
-fn from_le<T, const W: usize>(raw: &[u8], f: fn([u8; W]) -> T) -> Result<Vec<T>, String> {
+/// The values of the `(data, raw)` fields, whichever is set.
+fn decode<T, const W: usize>(data: Vec<T>, raw: &[u8], f: fn([u8; W]) -> T) -> Result<Vec<T>, String> {
+    if raw.is_empty() {
+        return Ok(data);
+    }
+    if !data.is_empty() {
+        return Err("both data and raw are set (send one)".into());
+    }
     if raw.len() % W != 0 {
         return Err(format!("raw holds {} bytes, not a whole number of {W}-byte values", raw.len()));
     }

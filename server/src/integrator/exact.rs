@@ -161,12 +161,17 @@ impl PiecewiseExact {
 
     /// The integrator for `model` with substeps of at most `h` seconds.
     pub fn new(model: Driveline, h: f64) -> Self {
-        let mut table = vec![None; Mode::COUNT];
-        for mode in model.modes() {
-            table[mode.index()] = Some(ModePropagator::new(&model, mode, h));
-        }
+        let table = Self::table_for(&model, h);
         let partial = (0..Mode::COUNT).map(|_| OnceLock::new()).collect();
         Self { model, h, table, partial, locate_events: true, inv_tr: 1.0 / model.params.tr }
+    }
+
+    fn table_for(model: &Driveline, h: f64) -> Vec<Option<ModePropagator>> {
+        let mut table = vec![None; Mode::COUNT];
+        for mode in model.modes() {
+            table[mode.index()] = Some(ModePropagator::new(model, mode, h));
+        }
+        table
     }
 
     /// The partial flow of `mode` (`None` for modes this twin cannot reach).
