@@ -7,6 +7,28 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// Tests set this to run the portable builds on a CPU with AVX2 (both must give the same bits).
 pub(crate) static PORTABLE_ONLY: AtomicBool = AtomicBool::new(false);
 
+/// Tests set this to run every batch period one instance at a time (the lanes must give the same bits).
+pub(crate) static ONE_AT_A_TIME: AtomicBool = AtomicBool::new(false);
+
+/// Whether batch periods run one instance at a time instead of as lanes (tests only).
+#[inline]
+pub(crate) fn one_at_a_time() -> bool {
+    ONE_AT_A_TIME.load(Ordering::Relaxed)
+}
+
+/// Whether to take the AVX-512 builds (one lane vector per register).
+#[inline]
+pub(crate) fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f") && avx2()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Whether to take the AVX2 builds.
 #[inline]
 pub(crate) fn avx2() -> bool {

@@ -14,6 +14,7 @@ pub mod error;
 pub mod ident;
 pub mod input;
 pub mod integrator;
+pub mod lanes;
 pub mod linear;
 pub mod metrics;
 pub mod model;

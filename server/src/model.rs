@@ -7,6 +7,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use crate::error::ParamError;
+use crate::lanes::Real;
 use crate::params::DrivelineParams;
 use crate::spring::{Region, SpringLaw};
 
@@ -66,15 +67,15 @@ impl Mode {
 
 /// Signals derived from a state, all in SI units.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Outputs {
+pub struct Outputs<T = f64> {
     /// Vehicle acceleration `rw·dωw/dt` [m/s²].
-    pub accel: f64,
+    pub accel: T,
     /// Vehicle jerk `rw·d²ωw/dt²` [m/s³], analytic.
-    pub jerk: f64,
+    pub jerk: T,
     /// Vehicle speed `rw·ωw` [m/s].
-    pub vehicle_speed: f64,
+    pub vehicle_speed: T,
     /// Drive-shaft torque `Tw` [N·m].
-    pub shaft_torque: f64,
+    pub shaft_torque: T,
 }
 
 /// The driveline plant: parameters plus the two spring laws that make it nonlinear or linear.
@@ -212,16 +213,23 @@ impl Driveline {
     /// engine torque reaches the wheel only through the springs).
     #[inline]
     pub fn outputs(&self, x: &State) -> Outputs {
+        self.outputs_of(&x.data.0[0])
+    }
+
+    /// [`Driveline::outputs`] of one state or of a lane vector of them.
+    #[inline(always)]
+    pub fn outputs_of<T: Real>(&self, x: &[T; NX]) -> Outputs<T> {
         let p = &self.params;
+        let c = T::splat;
         let w = x[WHEEL_SPEED];
-        let t_ts = self.backlash.torque(x[BACKLASH_TWIST]);
+        let t_ts = self.backlash.torque_of(x[BACKLASH_TWIST]);
         let rel = x[COUPLING_SPEED] - w;
-        let t_w = p.Cs * rel + p.Ks * x[SHAFT_TWIST];
-        let dw = (t_w - self.drag * w * w.abs() - p.beq * w) * self.inv_jeq;
-        let dco = (t_ts - t_w - p.bco * x[COUPLING_SPEED]) * self.inv_jco;
-        let dt_w = p.Cs * (dco - dw) + p.Ks * rel;
-        let ddw = (dt_w - 2.0 * self.drag * w.abs() * dw - p.beq * dw) * self.inv_jeq;
-        Outputs { accel: p.rw * dw, jerk: p.rw * ddw, vehicle_speed: p.rw * w, shaft_torque: t_w }
+        let t_w = c(p.Cs) * rel + c(p.Ks) * x[SHAFT_TWIST];
+        let dw = (t_w - c(self.drag) * w * w.abs() - c(p.beq) * w) * c(self.inv_jeq);
+        let dco = (t_ts - t_w - c(p.bco) * x[COUPLING_SPEED]) * c(self.inv_jco);
+        let dt_w = c(p.Cs) * (dco - dw) + c(p.Ks) * rel;
+        let ddw = (dt_w - c(2.0) * c(self.drag) * w.abs() * dw - c(p.beq) * dw) * c(self.inv_jeq);
+        Outputs { accel: c(p.rw) * dw, jerk: c(p.rw) * ddw, vehicle_speed: c(p.rw) * w, shaft_torque: t_w }
     }
 
     /// Kinetic plus elastic energy [J] (the rigid-body kinetic energy included).

@@ -2,6 +2,7 @@
 //! no lash. Its acceleration under the driver's demand is the smooth response an anti-jerk
 //! controller aims for (the TipIn reference) and the baseline the shuffle is measured against.
 
+use crate::lanes::Real;
 use crate::model::Driveline;
 use crate::steady::reflected_damping;
 
@@ -40,13 +41,26 @@ impl RigidDriveline {
     /// `dωw/dt` [rad/s²].
     #[inline]
     pub fn wheel_accel(&self, omega_w: f64, te: f64) -> f64 {
-        (self.tr * te - self.damping * omega_w - self.drag * omega_w * omega_w.abs()) * self.inv_inertia
+        self.wheel_accel_of(omega_w, te)
     }
 
     /// Vehicle acceleration [m/s²].
     #[inline]
     pub fn accel(&self, omega_w: f64, te: f64) -> f64 {
-        self.rw * self.wheel_accel(omega_w, te)
+        self.accel_of(omega_w, te)
+    }
+
+    /// [`RigidDriveline::wheel_accel`] of one instance or a lane vector of them.
+    #[inline(always)]
+    pub fn wheel_accel_of<T: Real>(&self, omega_w: T, te: T) -> T {
+        let c = T::splat;
+        (c(self.tr) * te - c(self.damping) * omega_w - c(self.drag) * omega_w * omega_w.abs()) * c(self.inv_inertia)
+    }
+
+    /// [`RigidDriveline::accel`] of one instance or a lane vector of them.
+    #[inline(always)]
+    pub fn accel_of<T: Real>(&self, omega_w: T, te: T) -> T {
+        T::splat(self.rw) * self.wheel_accel_of(omega_w, te)
     }
 
     /// Advances the wheel speed by `dt` under held `te`, in steps of at most
@@ -98,10 +112,17 @@ impl RigidStep {
     /// Advances the wheel speed `omega_w` by one step under held `te`.
     #[inline]
     pub fn apply(&self, omega_w: &mut f64, te: f64) {
+        self.apply_to(omega_w, te);
+    }
+
+    /// [`RigidStep::apply`] to one instance or a lane vector of them.
+    #[inline(always)]
+    pub fn apply_to<T: Real>(&self, omega_w: &mut T, te: T) {
+        let c = T::splat;
         let w = *omega_w;
         let q0 = w * w.abs();
-        let pred = self.decay * w + self.torque_gain * te - self.drag_gain * q0;
-        *omega_w = pred - 0.5 * self.drag_gain * (pred * pred.abs() - q0);
+        let pred = c(self.decay) * w + c(self.torque_gain) * te - c(self.drag_gain) * q0;
+        *omega_w = pred - c(0.5) * c(self.drag_gain) * (pred * pred.abs() - q0);
     }
 }
 

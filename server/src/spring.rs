@@ -5,6 +5,8 @@
 //! region boundaries `±alpha`. The integrator relies on that form: it needs each region's `(k, c)`
 //! and where the boundaries are, not just the torque.
 
+use crate::lanes::Real;
+
 /// Which piece of a piecewise-affine spring law a twist lies in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Region {
@@ -35,8 +37,39 @@ impl SpringLaw {
     /// Spring torque [N·m] at twist `dtheta` [rad].
     #[inline]
     pub fn torque(&self, dtheta: f64) -> f64 {
-        let (k, c) = self.affine(self.region(dtheta));
-        k * dtheta + c
+        self.torque_of(dtheta)
+    }
+
+    /// [`SpringLaw::torque`] of one twist or of a lane vector of them.
+    #[inline(always)]
+    pub fn torque_of<T: Real>(&self, dtheta: T) -> T {
+        match *self {
+            SpringLaw::TwoStage { m1, m2, alpha } => {
+                // The regions of [`SpringLaw::region`] and the `(k, c)` of [`SpringLaw::affine`].
+                let (upper, lower) = (dtheta.gt(T::splat(alpha)), dtheta.lt(T::splat(-alpha)));
+                let k = T::select(upper | lower, T::splat(m2), T::splat(m1));
+                let c = T::select(
+                    upper,
+                    T::splat((m1 - m2) * alpha),
+                    T::select(lower, T::splat((m2 - m1) * alpha), T::splat(0.0)),
+                );
+                k * dtheta + c
+            }
+            SpringLaw::Linear { k } => T::splat(k) * dtheta + T::splat(0.0),
+        }
+    }
+
+    /// The region index (`Region as usize`) of one twist or a lane vector of them, as a number.
+    #[inline(always)]
+    pub fn region_code<T: Real>(&self, dtheta: T) -> T {
+        match *self {
+            SpringLaw::TwoStage { alpha, .. } => T::select(
+                dtheta.gt(T::splat(alpha)),
+                T::splat(2.0),
+                T::select(dtheta.lt(T::splat(-alpha)), T::splat(0.0), T::splat(1.0)),
+            ),
+            SpringLaw::Linear { .. } => T::splat(1.0),
+        }
     }
 
     /// The region `dtheta` lies in (boundaries belong to the inner region).

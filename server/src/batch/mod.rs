@@ -21,13 +21,14 @@ use thiserror::Error;
 
 use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
 use crate::integrator::{Integrator, PiecewiseExact};
-use crate::model::{Driveline, ModelKind, NX, State, idx};
+use crate::lanes::{F, Real, W};
+use crate::model::{Driveline, ModelKind, NX, Outputs, State, idx};
 use crate::rigid::{RigidDriveline, RigidStep};
 use crate::rng::Rng;
 use crate::steady::steady_state;
 use crate::tasks::{
-    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS,
-    TaskConfig, TipInScenario, channels,
+    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, PedalLanes, PedalSampler, PedalTransition, Scenario,
+    SpeedProfile, TORQUE_LIMITS, TaskConfig, TipInScenario, channels,
 };
 
 /// Instances per structure-of-arrays block.
@@ -36,6 +37,9 @@ pub const LANES: usize = 16;
 pub const INFO_LEN: usize = INFO_FIELDS.len();
 /// Largest batch accepted.
 pub const MAX_ENVS: usize = 1 << 24;
+/// Groups of fewer instances than this are stepped one at a time, not as lanes: a lane vector
+/// costs about as much as two or three single instances (same bits either way).
+const MIN_LANES: usize = 3;
 /// Batches smaller than this run on the calling thread (no thread wake-ups for tiny batches).
 const MIN_PARALLEL: usize = 128;
 
@@ -152,6 +156,8 @@ struct Ctx<'a> {
     channels: &'a [Channel],
     comp: Option<&'a Compensator>,
     sub: &'a Substeps,
+    /// Periods run [`W`] instances at a time (see [`runs_in_lanes`]).
+    lanes: bool,
 }
 
 /// The time grid of a batch and the factors it makes constant for the batch (computed once
@@ -353,6 +359,7 @@ impl BatchEnv {
             channels: &self.channels,
             comp: self.comp.as_deref(),
             sub: &self.sub,
+            lanes: runs_in_lanes(&self.cfg, self.comp.as_deref()) && !crate::cpu::one_at_a_time(),
         };
         for i in 0..n {
             if mask.is_none_or(|m| m[i]) {
@@ -399,6 +406,7 @@ impl BatchEnv {
             channels: &self.channels,
             comp: self.comp.as_deref(),
             sub: &self.sub,
+            lanes: runs_in_lanes(&self.cfg, self.comp.as_deref()) && !crate::cpu::one_at_a_time(),
         };
         // Jobs of whole blocks, none for small batches.
         let blocks = n.div_ceil(LANES);
@@ -545,10 +553,21 @@ impl Job<'_> {
     /// built for baseline x86-64; the results are the same bits either way, as nothing is fused).
     fn run(&mut self, ctx: &Ctx<'_>) {
         #[cfg(target_arch = "x86_64")]
+        if crate::cpu::avx512() {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            return unsafe { self.run_avx512(ctx) };
+        }
+        #[cfg(target_arch = "x86_64")]
         if crate::cpu::avx2() {
             // SAFETY: the CPU has AVX2 (checked just above).
             return unsafe { self.run_avx2(ctx) };
         }
+        self.run_portable(ctx)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2")]
+    unsafe fn run_avx512(&mut self, ctx: &Ctx<'_>) {
         self.run_portable(ctx)
     }
 
@@ -561,7 +580,12 @@ impl Job<'_> {
     #[inline(always)]
     fn run_portable(&mut self, ctx: &Ctx<'_>) {
         let d = ctx.channels.len();
-        for (i, inst) in self.inst.iter_mut().enumerate() {
+        let mut stepped = [None; W];
+        for i in 0..self.inst.len() {
+            if ctx.lanes && i % W == 0 {
+                stepped = self.step_group(ctx, i);
+            }
+            let inst = &mut self.inst[i];
             let mut x = load_state(self.state, i);
             let obs = &mut self.obs[i * d..(i + 1) * d];
             let last = &mut self.last[i * d..(i + 1) * d];
@@ -578,7 +602,9 @@ impl Job<'_> {
                     m[i] = false;
                 }
             } else {
-                let (reward, terminated, truncated) = if ctx.cfg.noop_model {
+                let (reward, terminated, truncated) = if let Some(r) = stepped[i % W] {
+                    r
+                } else if ctx.cfg.noop_model {
                     noop_step(ctx, inst, info)
                 } else {
                     step_instance(ctx, inst, &mut x, self.act[i], last, info)
@@ -603,6 +629,43 @@ impl Job<'_> {
             }
             store_state(self.state, i, &x);
         }
+    }
+}
+
+impl Job<'_> {
+    /// Steps the instances `g0..g0 + W` (those still in their episodes) as lanes, writing each
+    /// one's state, observation and info as [`step_instance`] does; returns their results.
+    #[inline(always)]
+    fn step_group(&mut self, ctx: &Ctx<'_>, g0: usize) -> [Option<(f64, bool, bool)>; W] {
+        let d = ctx.channels.len();
+        let g1 = (g0 + W).min(self.inst.len());
+        let insts = &mut self.inst[g0..g1];
+        let used: [bool; W] = std::array::from_fn(|l| insts.get(l).is_some_and(|s| !s.ended));
+        let mut out = [None; W];
+        if used.iter().filter(|&&u| u).count() < MIN_LANES {
+            // Stepped one at a time by the caller (fewer lanes than the vector's cost).
+            return out;
+        }
+        let mut xs = [State::zeros(); W];
+        for l in (0..W).filter(|&l| used[l]) {
+            xs[l] = load_state(self.state, g0 + l);
+        }
+        // Unused lanes compute a copy of the first used one.
+        let rep = used.iter().position(|&u| u).unwrap_or(0);
+        let first = begin(ctx, &mut insts[rep], &xs[rep], self.act[g0 + rep]);
+        let mut periods = [first; W];
+        for l in (rep + 1..W).filter(|&l| used[l]) {
+            periods[l] = begin(ctx, &mut insts[l], &xs[l], self.act[g0 + l]);
+        }
+        step_lanes(ctx, insts, &mut xs, &mut periods, used);
+        for l in (0..W).filter(|&l| used[l]) {
+            let i = g0 + l;
+            let obs = &mut self.last[i * d..(i + 1) * d];
+            let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
+            out[l] = Some(finish(ctx, &mut insts[l], &mut xs[l], &periods[l], obs, info));
+            store_state(self.state, i, &xs[l]);
+        }
+        out
     }
 }
 
@@ -701,6 +764,27 @@ fn reference(inst: &Instance, t: f64, demand: f64) -> f64 {
     }
 }
 
+/// One instance's control period in progress: what its substeps read and what they accumulate
+/// (the trapezoidal sums of the squared tracking error and jerk, the jerk's peak).
+#[derive(Clone, Copy, Debug)]
+struct Period {
+    cmd: f64,
+    /// The command after the delay line, and the engine torque at the period's start and now.
+    applied: f64,
+    te0: f64,
+    te_now: f64,
+    /// TipIn: the demand on the half-substep grid, and the rigid reference's step over a substep.
+    pedal: Option<PedalSampler>,
+    rigid: Option<RigidStep>,
+    demand: f64,
+    e_prev: f64,
+    j_prev: f64,
+    e_sq: f64,
+    j_sq: f64,
+    j_peak: f64,
+    end: Outputs,
+}
+
 /// One control period of one instance; returns (reward, terminated, truncated) and writes the
 /// new observation into `obs` (left as it was if the state diverged).
 #[inline(always)]
@@ -712,9 +796,23 @@ fn step_instance(
     obs: &mut [f32],
     info: &mut [f64],
 ) -> (f64, bool, bool) {
-    let cfg = ctx.cfg;
+    let mut p = begin(ctx, inst, x, action);
+    substeps(ctx, inst, x, &mut p);
+    finish(ctx, inst, x, &p, obs, info)
+}
+
+#[inline(always)]
+fn track_signal(cfg: &TaskConfig, o: &Outputs) -> f64 {
+    match cfg.task.family {
+        Family::TipIn => o.accel,
+        Family::SpeedTracking => o.vehicle_speed,
+    }
+}
+
+/// A period's start: the command through the delay line, the pedal's sampler, the outputs now.
+#[inline(always)]
+fn begin(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, action: f32) -> Period {
     let integ: &PiecewiseExact = inst.model.as_deref().unwrap_or(ctx.shared);
-    let model = integ.model();
     let cmd = action_to_torque(action);
     let applied = if inst.delay.is_empty() {
         cmd
@@ -724,60 +822,158 @@ fn step_instance(
         inst.head = (inst.head + 1) % inst.delay.len();
         out
     };
-    let (sub, h, n_sub) = (ctx.sub, ctx.sub.h, ctx.sub.n);
-    let lag = cfg.lag_tau;
-    let te0 = inst.te;
-    let track_signal = |o: &crate::model::Outputs| match cfg.task.family {
-        Family::TipIn => o.accel,
-        Family::SpeedTracking => o.vehicle_speed,
-    };
     // The TipIn demand on the half-substep grid (the rigid reference is advanced on the midpoints).
-    let mut pedal = match &inst.scenario {
+    let pedal = match &inst.scenario {
         Scenario::TipIn(s) => Some(s.sampler(&inst.pedal, inst.t)),
         Scenario::Speed(_) => None,
     };
     // TipIn: the rigid reference's step over one substep, the batch's for the nominal plant
     // (randomised instances make their own).
-    let rigid = pedal.as_ref().map(|_| if inst.model.is_none() { sub.rigid } else { inst.rigid.step(h) });
-    let start = model.outputs(x);
-    let mut demand = pedal.as_ref().map_or(0.0, |p| p.value());
-    let mut e_prev = track_signal(&start) - reference(inst, inst.t, demand);
-    let mut j_prev = start.jerk;
-    let (mut e_sq, mut j_sq, mut j_peak) = (0.0, 0.0, j_prev.abs());
-    let mut end = start;
-    let mut te_now = te0;
-    for k in 0..n_sub {
+    let rigid = pedal.as_ref().map(|_| if inst.model.is_none() { ctx.sub.rigid } else { inst.rigid.step(ctx.sub.h) });
+    let start = integ.model().outputs(x);
+    let demand = pedal.as_ref().map_or(0.0, |p| p.value());
+    let e_prev = track_signal(ctx.cfg, &start) - reference(inst, inst.t, demand);
+    Period {
+        cmd,
+        applied,
+        te0: inst.te,
+        te_now: inst.te,
+        pedal,
+        rigid,
+        demand,
+        e_prev,
+        j_prev: start.jerk,
+        e_sq: 0.0,
+        j_sq: 0.0,
+        j_peak: start.jerk.abs(),
+        end: start,
+    }
+}
+
+/// A period's substeps, one instance at a time.
+#[inline(always)]
+fn substeps(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, p: &mut Period) {
+    let integ: &PiecewiseExact = inst.model.as_deref().unwrap_or(ctx.shared);
+    let model = integ.model();
+    let (sub, h) = (ctx.sub, ctx.sub.h);
+    let lag = ctx.cfg.lag_tau;
+    let (applied, te0) = (p.applied, p.te0);
+    for k in 0..sub.n {
         if let Some(c) = ctx.comp {
             // The compensator answers the command every substep. Its inverse includes the actuator
             // lag: it asks for the torque that brings the lagged engine torque to its demand within
             // the substep (within the limits); its internal model is driven by what the engine gives.
             let demand = c.torque(&inst.comp, applied);
-            let ask = if lag > 0.0 { c.clip((demand - te_now * sub.decay) / (1.0 - sub.decay)) } else { demand };
-            let te = ask + (te_now - ask) * sub.decay_half;
-            te_now = ask + (te_now - ask) * sub.decay;
+            let ask = if lag > 0.0 { c.clip((demand - p.te_now * sub.decay) / (1.0 - sub.decay)) } else { demand };
+            let te = ask + (p.te_now - ask) * sub.decay_half;
+            p.te_now = ask + (p.te_now - ask) * sub.decay;
             integ.substep_own(x, te);
             c.advance(&mut inst.comp, h, applied, te);
         } else {
             let te = if lag > 0.0 { applied + (te0 - applied) * sub.lag_decay[k] } else { applied };
             integ.substep_own(x, te);
         }
-        if let (Some(p), Some(rigid)) = (pedal.as_mut(), rigid) {
-            p.advance();
-            rigid.apply(&mut inst.w_rigid, clip_torque(p.value()));
-            p.advance();
-            demand = p.value();
+        if let (Some(pedal), Some(rigid)) = (p.pedal.as_mut(), p.rigid) {
+            pedal.advance();
+            rigid.apply(&mut inst.w_rigid, clip_torque(pedal.value()));
+            pedal.advance();
+            p.demand = pedal.value();
         }
-        end = model.outputs(x);
-        let e = track_signal(&end) - reference(inst, inst.t + (k + 1) as f64 * h, demand);
-        e_sq += 0.5 * (e_prev * e_prev + e * e) * h;
-        j_sq += 0.5 * (j_prev * j_prev + end.jerk * end.jerk) * h;
-        j_peak = j_peak.max(end.jerk.abs());
-        e_prev = e;
-        j_prev = end.jerk;
+        p.end = model.outputs(x);
+        let e = track_signal(ctx.cfg, &p.end) - reference(inst, inst.t + (k + 1) as f64 * h, p.demand);
+        p.e_sq += 0.5 * (p.e_prev * p.e_prev + e * e) * h;
+        p.j_sq += 0.5 * (p.j_prev * p.j_prev + p.end.jerk * p.end.jerk) * h;
+        p.j_peak = p.j_peak.max(p.end.jerk.abs());
+        p.e_prev = e;
+        p.j_prev = p.end.jerk;
     }
+}
+
+/// Whether this batch's periods run [`W`] instances at a time ([`step_lanes`]): TipIn tasks of
+/// the nominal plant without the compensator (the rest run one instance at a time).
+fn runs_in_lanes(cfg: &TaskConfig, comp: Option<&Compensator>) -> bool {
+    cfg.task.family == Family::TipIn && cfg.randomize.is_empty() && comp.is_none() && !cfg.noop_model
+}
+
+/// The substeps of up to [`W`] instances' periods at once, as lane vectors (the same bits as
+/// [`substeps`] for each). `lanes[l]` is the instance of lane `l`, `None` for unused lanes,
+/// which compute a copy of a used one.
+#[inline(always)]
+fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &mut [Period; W], used: [bool; W]) {
+    let Some(rep) = used.iter().position(|&u| u) else { return };
+    let lane = |l: usize| if used[l] { l } else { rep };
+    let integ = ctx.shared;
+    let model = integ.model();
+    let (sub, h, lag) = (ctx.sub, ctx.sub.h, ctx.cfg.lag_tau);
+    let rigid = ctx.sub.rigid;
+    let nominal = ctx.nominal_rigid;
+    let (lo, hi) = TORQUE_LIMITS;
+    let zero = F::splat(0.0);
+    let mut x = [zero; NX];
+    let (mut applied, mut te0, mut w_rigid) = (zero, zero, zero);
+    let (mut e_prev, mut j_prev, mut e_sq, mut j_sq, mut j_peak) = (zero, zero, zero, zero, zero);
+    for l in 0..W {
+        let (p, xl) = (&ps[lane(l)], &xs[lane(l)]);
+        for (v, lanes) in x.iter_mut().enumerate() {
+            lanes.0[l] = xl[v];
+        }
+        (applied.0[l], te0.0[l], w_rigid.0[l]) = (p.applied, p.te0, insts[lane(l)].w_rigid);
+        (e_prev.0[l], j_prev.0[l]) = (p.e_prev, p.j_prev);
+        (e_sq.0[l], j_sq.0[l], j_peak.0[l]) = (p.e_sq, p.j_sq, p.j_peak);
+    }
+    let mut pedal = PedalLanes::new(std::array::from_fn(|l| ps[lane(l)].pedal.expect("TipIn lanes have a pedal")));
+    let mut demand = pedal.value();
+    let mut end = None;
+    for k in 0..sub.n {
+        let te = if lag > 0.0 { applied + (te0 - applied) * F::splat(sub.lag_decay[k]) } else { applied };
+        integ.substep_lanes(&mut x, te);
+        pedal.advance();
+        rigid.apply_to(&mut w_rigid, pedal.value().clamp(lo, hi));
+        pedal.advance();
+        demand = pedal.value();
+        let out = model.outputs_of(&x);
+        let e = out.accel - nominal.accel_of(w_rigid, demand.clamp(lo, hi));
+        let half = F::splat(0.5);
+        e_sq = e_sq + half * (e_prev * e_prev + e * e) * F::splat(h);
+        j_sq = j_sq + half * (j_prev * j_prev + out.jerk * out.jerk) * F::splat(h);
+        j_peak = j_peak.max(out.jerk.abs());
+        e_prev = e;
+        j_prev = out.jerk;
+        end = Some(out);
+    }
+    for l in (0..W).filter(|&l| used[l]) {
+        let p = &mut ps[l];
+        (p.demand, p.e_prev, p.j_prev) = (demand.0[l], e_prev.0[l], j_prev.0[l]);
+        (p.e_sq, p.j_sq, p.j_peak) = (e_sq.0[l], j_sq.0[l], j_peak.0[l]);
+        if let Some(o) = &end {
+            p.end = Outputs {
+                accel: o.accel.0[l],
+                jerk: o.jerk.0[l],
+                vehicle_speed: o.vehicle_speed.0[l],
+                shaft_torque: o.shaft_torque.0[l],
+            };
+        }
+        insts[l].w_rigid = w_rigid.0[l];
+        xs[l] = State::from_fn(|v, _| x[v].0[l]);
+    }
+}
+
+/// A period's end: the actuator's state, the clocks, the reward and info, the observation.
+#[inline(always)]
+fn finish(
+    ctx: &Ctx<'_>,
+    inst: &mut Instance,
+    x: &mut State,
+    p: &Period,
+    obs: &mut [f32],
+    info: &mut [f64],
+) -> (f64, bool, bool) {
+    let (cfg, sub) = (ctx.cfg, ctx.sub);
+    let (cmd, applied, te0, demand, end) = (p.cmd, p.applied, p.te0, p.demand, p.end);
+    let lag = cfg.lag_tau;
     let period = sub.period;
     inst.te = if ctx.comp.is_some() {
-        te_now
+        p.te_now
     } else if lag > 0.0 {
         applied + (te0 - applied) * sub.period_decay
     } else {
@@ -788,14 +984,14 @@ fn step_instance(
     let truncated = inst.steps as usize >= sub.episode_steps;
     let torque_rate_sq = (cmd - inst.prev_cmd).powi(2);
     inst.prev_cmd = cmd;
-    let (track_error_sq, jerk_rms_sq) = (e_sq / period, j_sq / period);
+    let (track_error_sq, jerk_rms_sq) = (p.e_sq / period, p.j_sq / period);
     let w = cfg.reward_weights;
     let terms = [-w.track * track_error_sq, -w.jerk * jerk_rms_sq, -w.torque_rate * torque_rate_sq];
     let row = [
         track_error_sq,
         jerk_rms_sq,
         torque_rate_sq,
-        j_peak,
+        p.j_peak,
         terms[0],
         terms[1],
         terms[2],

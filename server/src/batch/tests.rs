@@ -563,3 +563,44 @@ fn guided_jobs_cover_the_blocks_largest_first() {
     }
     assert_eq!(super::guided_sizes(64, 2), [16, 12, 9, 6, 5, 4, 3, 2, 1, 1, 1, 1, 1, 1, 1]);
 }
+
+/// Every output of `steps` steps of random actions, as bits.
+fn run_random(task: &str, n: usize, seed: u64, steps: usize, opts: &Value) -> Vec<u64> {
+    let mut env = BatchEnv::new(task, n, Some(seed), opts, Some(2)).unwrap();
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let mut rng = Rng::new(seed);
+    let mut bits: Vec<u64> = b.obs.iter().map(|v| u64::from(v.to_bits())).collect();
+    for _ in 0..steps {
+        let a: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+        b.step(&mut env, &a).unwrap();
+        bits.extend(b.obs.iter().map(|v| u64::from(v.to_bits())));
+        bits.extend(b.reward.iter().chain(&b.info).map(|v| v.to_bits()));
+        bits.extend(b.terminated.iter().chain(&b.truncated).map(|&f| u64::from(f)));
+        bits.extend(b.final_obs.iter().map(|v| u64::from(v.to_bits())));
+    }
+    bits.extend((0..n).flat_map(|i| env.state_of(i).unwrap().iter().map(|v| v.to_bits()).collect::<Vec<_>>()));
+    bits
+}
+
+#[test]
+fn lanes_give_the_bits_of_single_instances() {
+    // TipIn periods of the nominal plant run W instances at a time; each lane must get the bits it
+    // gets stepped alone: random actions (lash crossings, the slow path of some lanes), a partial
+    // last group, autoresets of some lanes mid-run in both modes, delay, no lag, noise, the linear
+    // twin, a fixed scenario.
+    let cases = [
+        ("TipIn-v0", json!({})),
+        ("TipIn-v0", json!({"episode_seconds": 0.3, "delay_steps": 2, "lag_tau": 0.0})),
+        ("TipIn-v0", json!({"episode_seconds": 0.25, "autoreset_mode": "same_step", "noise": 1.0})),
+        ("TipIn-v0", json!({"scenario": {"t0": 20.0, "t1": 250.0, "onset": 0.05, "zeta": 0.7, "omega_n": 15.0}})),
+    ];
+    for (task, opts) in cases {
+        assert!(runs_in_lanes(&TaskConfig::from_json(task, &opts).unwrap(), None), "{opts}");
+        let lanes = run_random(task, 37, 9, 150, &opts);
+        crate::cpu::ONE_AT_A_TIME.store(true, std::sync::atomic::Ordering::Relaxed);
+        let alone = run_random(task, 37, 9, 150, &opts);
+        crate::cpu::ONE_AT_A_TIME.store(false, std::sync::atomic::Ordering::Relaxed);
+        assert!(lanes == alone, "{task} {opts}: the lanes changed the results");
+    }
+}

@@ -18,7 +18,8 @@ use std::sync::OnceLock;
 use nalgebra::SMatrix;
 
 use super::{Integrator, substeps};
-use crate::model::{Driveline, Matrix, Mode, State, idx};
+use crate::lanes::{F, M, Real};
+use crate::model::{Driveline, Matrix, Mode, NX, State, idx};
 use crate::spring::{Region, SpringLaw};
 
 /// Exact propagator of one mode's affine dynamics over a fixed interval.
@@ -63,12 +64,32 @@ impl ModePropagator {
     /// `½ Cd ρ A rw³`.
     #[inline(always)]
     pub fn apply(&self, drag: f64, x: &State, te: f64) -> State {
+        State::from(self.apply_to(drag, &x.data.0[0], te))
+    }
+
+    /// [`ModePropagator::apply`] to one state or to a lane vector of them (all in this mode).
+    #[inline(always)]
+    pub fn apply_to<T: Real>(&self, drag: f64, x: &[T; NX], te: T) -> [T; NX] {
         let w = idx::WHEEL_SPEED;
-        let tl0 = drag * x[w] * x[w].abs();
-        let mut pred = State::from_fn(|r, _| self.gc[r] + self.gb[r] * te - self.gd[r] * tl0);
-        pred.gemv(1.0, &self.phi, x, 1.0);
-        let tl1 = drag * pred[w] * pred[w].abs();
-        pred.axpy(-0.5 * (tl1 - tl0), &self.gd, 1.0);
+        let c = T::splat;
+        let tl0 = c(drag) * x[w] * x[w].abs();
+        let mut pred = *x;
+        // Each row's terms in column order, the order nalgebra's gemv adds them in (index loops:
+        // iterator adaptors here let the compiler vectorise across rows instead of lanes).
+        #[allow(clippy::needless_range_loop)]
+        for r in 0..NX {
+            let mut acc = c(self.gc[r]) + c(self.gb[r]) * te - c(self.gd[r]) * tl0;
+            for j in 0..NX {
+                acc = acc + c(self.phi[(r, j)]) * x[j];
+            }
+            pred[r] = acc;
+        }
+        let tl1 = c(drag) * pred[w] * pred[w].abs();
+        let k = c(-0.5) * (tl1 - tl0);
+        #[allow(clippy::needless_range_loop)]
+        for r in 0..NX {
+            pred[r] = k * c(self.gd[r]) + pred[r];
+        }
         pred
     }
 }
@@ -194,9 +215,14 @@ impl PiecewiseExact {
     /// The rate of change of an element's twist (a relative speed) at `x`.
     #[inline]
     fn twist_rate(&self, element: Element, x: &State) -> f64 {
+        self.twist_rate_of(element, &x.data.0[0])
+    }
+
+    #[inline(always)]
+    fn twist_rate_of<T: Real>(&self, element: Element, x: &[T; NX]) -> T {
         match element {
             Element::Clutch => x[idx::ENGINE_SPEED] - x[idx::TRANS_SPEED],
-            Element::Backlash => x[idx::TRANS_SPEED] * self.inv_tr - x[idx::COUPLING_SPEED],
+            Element::Backlash => x[idx::TRANS_SPEED] * T::splat(self.inv_tr) - x[idx::COUPLING_SPEED],
         }
     }
 
@@ -634,6 +660,71 @@ impl PiecewiseExact {
     pub fn substep_own(&self, x: &mut State, te: f64) {
         if x.iter().all(|v| v.is_finite()) {
             self.substep(x, self.h, te, &mut Propagators { fixed: Some(&self.table), dt: self.h, cache: Vec::new() });
+        }
+    }
+}
+
+/// [`W`] instances of one plant stepped together (the batch engine's lanes).
+impl PiecewiseExact {
+    /// [`PiecewiseExact::substep_own`] of every lane: the lanes' propagators applied as lane
+    /// vectors, one pass per mode present; lanes that may switch mode during the substep (and
+    /// non-finite ones) are then stepped again from their start by `substep_own`, so every lane
+    /// gets the bits it gets alone.
+    #[inline(always)]
+    pub fn substep_lanes(&self, x: &mut [F; NX], te: F) {
+        let drag = self.model.drag_coefficient();
+        let (clutch, backlash) = (&self.model.clutch, &self.model.backlash);
+        let codes = [clutch.region_code(x[idx::CLUTCH_TWIST]), backlash.region_code(x[idx::BACKLASH_TWIST])];
+        let mode = F::splat(3.0) * codes[0] + codes[1];
+        let mut y = *x;
+        let mut slow = M::NONE;
+        let mut left = M::ALL;
+        while let Some(l) = left.first() {
+            let m = mode.0[l];
+            let these = mode.eq(F::splat(m));
+            match &self.table[m as usize] {
+                Some(p) if these.all() => y = p.apply_to(drag, x, te),
+                Some(p) => {
+                    let z = p.apply_to(drag, x, te);
+                    for (y, z) in y.iter_mut().zip(z) {
+                        *y = F::select(these, z, *y);
+                    }
+                }
+                None => slow = slow | these,
+            }
+            left = left & !these;
+        }
+        for v in x.iter() {
+            slow = slow | !v.finite();
+        }
+        if self.locate_events {
+            // The quiet case of `first_exit`: both twists end in their regions and move monotonically.
+            for (element, code) in Element::BOTH.into_iter().zip(codes) {
+                let law = self.law(element);
+                if matches!(law, SpringLaw::Linear { .. }) {
+                    continue;
+                }
+                let i = element.twist_index();
+                let rates = self.twist_rate_of(element, x) * self.twist_rate_of(element, &y);
+                slow = slow | !(law.region_code(y[i]).eq(code) & rates.ge(F::splat(0.0)));
+            }
+        }
+        let x0 = *x;
+        *x = y;
+        if slow.any() {
+            self.substep_lanes_slow(&x0, x, te, slow);
+        }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn substep_lanes_slow(&self, x0: &[F; NX], x: &mut [F; NX], te: F, slow: M) {
+        for l in slow.lanes() {
+            let mut xl = State::from_fn(|v, _| x0[v].0[l]);
+            self.substep_own(&mut xl, te.0[l]);
+            for (v, lanes) in x.iter_mut().enumerate() {
+                lanes.0[l] = xl[v];
+            }
         }
     }
 }

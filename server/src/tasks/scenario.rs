@@ -4,6 +4,7 @@
 use nalgebra::Matrix2;
 
 use crate::input::{second_order_step, second_order_step_state};
+use crate::lanes::{F, M, Real, W};
 use crate::rigid::RigidDriveline;
 use crate::rng::Rng;
 use crate::tasks::TORQUE_LIMITS;
@@ -119,7 +120,7 @@ impl PedalSampler {
     #[inline]
     pub fn value(&self) -> f64 {
         let s = &self.scenario;
-        if self.moving { s.t1 + (s.t1 - s.t0) * self.y } else { s.t0 }
+        demand(self.moving, s.t0, s.t1, self.y)
     }
 
     /// Moves to the next grid point.
@@ -127,11 +128,91 @@ impl PedalSampler {
     pub fn advance(&mut self) {
         self.t += self.dt;
         if self.moving {
-            let (y, dy) = (self.y, self.dy);
-            self.y = self.m[(0, 0)] * y + self.m[(0, 1)] * dy;
-            self.dy = self.m[(1, 0)] * y + self.m[(1, 1)] * dy;
+            let m = &self.m;
+            (self.y, self.dy) = filter_step([m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]], self.y, self.dy);
         } else if self.t >= self.scenario.onset {
             self.sync();
+        }
+    }
+}
+
+/// The demand from the filter state `y − 1` (the sampler's `y`).
+#[inline(always)]
+fn demand<T: Real>(moving: T::Mask, t0: T, t1: T, y: T) -> T {
+    T::select(moving, t1 + (t1 - t0) * y, t0)
+}
+
+/// The filter state `(y − 1, y')` one grid step on, `m` its transition row by row.
+#[inline(always)]
+fn filter_step<T: Real>(m: [T; 4], y: T, dy: T) -> (T, T) {
+    (m[0] * y + m[1] * dy, m[2] * y + m[3] * dy)
+}
+
+/// [`W`] samplers advanced together (the batch's lane vectors): the lanes whose pedal moves by
+/// the filter's transition on lane vectors, the others by their own sampler until their onset.
+#[derive(Clone, Copy, Debug)]
+pub struct PedalLanes {
+    each: [PedalSampler; W],
+    y: F,
+    dy: F,
+    m: [F; 4],
+    t0: F,
+    t1: F,
+    moving: M,
+    /// Each lane's time and onset (the waiting lanes' clocks) and the grid step.
+    t: F,
+    onset: F,
+    dt: F,
+}
+
+impl PedalLanes {
+    pub fn new(each: [PedalSampler; W]) -> Self {
+        let lanes = |f: &dyn Fn(&PedalSampler) -> f64| F::from_fn(|l| f(&each[l]));
+        Self {
+            y: lanes(&|s| s.y),
+            dy: lanes(&|s| s.dy),
+            m: [lanes(&|s| s.m[(0, 0)]), lanes(&|s| s.m[(0, 1)]), lanes(&|s| s.m[(1, 0)]), lanes(&|s| s.m[(1, 1)])],
+            t0: lanes(&|s| s.scenario.t0),
+            t1: lanes(&|s| s.scenario.t1),
+            moving: M::from_fn(|l| each[l].moving),
+            t: lanes(&|s| s.t),
+            onset: lanes(&|s| s.scenario.onset),
+            dt: lanes(&|s| s.dt),
+            each,
+        }
+    }
+
+    /// The demands at the current grid point.
+    #[inline(always)]
+    pub fn value(&self) -> F {
+        demand(self.moving, self.t0, self.t1, self.y)
+    }
+
+    /// Moves every lane to the next grid point.
+    #[inline(always)]
+    pub fn advance(&mut self) {
+        // Waiting lanes keep their state (zeros) through the transition, and the clocks matter
+        // only to them, as in `PedalSampler::advance`.
+        (self.y, self.dy) = filter_step(self.m, self.y, self.dy);
+        self.t = self.t + self.dt;
+        if !self.moving.all() {
+            let starting = !self.moving & self.t.ge(self.onset);
+            if starting.any() {
+                self.start(starting);
+            }
+        }
+    }
+
+    /// The lanes whose onset has come start moving.
+    #[cold]
+    #[inline(never)]
+    fn start(&mut self, lanes: M) {
+        for l in lanes.lanes() {
+            let s = &mut self.each[l];
+            s.t = self.t.0[l];
+            s.sync();
+            (self.y.0[l], self.dy.0[l]) = (s.y, s.dy);
+            self.moving = self.moving.with(l);
         }
     }
 }
