@@ -7,6 +7,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// Tests set this to run the portable builds on a CPU with AVX2 (both must give the same bits).
 pub(crate) static PORTABLE_ONLY: AtomicBool = AtomicBool::new(false);
 
+/// Tests set this to run the AVX2 builds on a CPU with AVX-512 (all builds must give the same bits).
+pub(crate) static AVX2_AT_MOST: AtomicBool = AtomicBool::new(false);
+
 /// Tests set this to run every batch period one instance at a time (the lanes must give the same bits).
 pub(crate) static ONE_AT_A_TIME: AtomicBool = AtomicBool::new(false);
 
@@ -21,7 +24,7 @@ pub(crate) fn one_at_a_time() -> bool {
 pub(crate) fn avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx512f") && avx2()
+        std::arch::is_x86_feature_detected!("avx512f") && !AVX2_AT_MOST.load(Ordering::Relaxed) && avx2()
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

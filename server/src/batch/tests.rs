@@ -493,19 +493,24 @@ fn a_bad_snapshot_is_an_error_and_changes_nothing() {
 
 #[test]
 fn vector_path_gives_the_portable_bits() {
-    // The AVX2 build of the step (chosen at run time) against the baseline x86-64 build, bit for
-    // bit, over every task with and without the compensator (lash crossings and autoresets
-    // included). On a CPU without AVX2 both runs take the portable path.
+    // The AVX-512 and AVX2 builds of the step (chosen at run time) against the baseline x86-64
+    // build, bit for bit, over every task with and without the compensator (lash crossings and autoresets
+    // included). On a CPU without them the runs take the widest build it has.
     for task in TASK_NAMES {
         for opts in [json!({}), json!({"compensator": true, "lag_tau": 0.0})] {
+            use std::sync::atomic::Ordering::Relaxed;
             let fast = run(task, 37, 5, 2, 120, opts.clone());
-            crate::cpu::PORTABLE_ONLY.store(true, std::sync::atomic::Ordering::Relaxed);
+            crate::cpu::AVX2_AT_MOST.store(true, Relaxed);
+            let avx2 = run(task, 37, 5, 2, 120, opts.clone());
+            crate::cpu::AVX2_AT_MOST.store(false, Relaxed);
+            crate::cpu::PORTABLE_ONLY.store(true, Relaxed);
             let portable = run(task, 37, 5, 2, 120, opts.clone());
-            crate::cpu::PORTABLE_ONLY.store(false, std::sync::atomic::Ordering::Relaxed);
+            crate::cpu::PORTABLE_ONLY.store(false, Relaxed);
             let bits = |(o, r): &(Vec<f32>, Vec<f64>)| {
                 (o.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), r.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
             };
             assert!(bits(&fast) == bits(&portable), "{task} {opts}: the vector path changed the results");
+            assert!(bits(&avx2) == bits(&portable), "{task} {opts}: the AVX2 path changed the results");
         }
     }
 }
@@ -571,7 +576,13 @@ fn run_random(task: &str, n: usize, seed: u64, steps: usize, opts: &Value) -> Ve
     env.reset(None, None, &mut b.obs).unwrap();
     let mut rng = Rng::new(seed);
     let mut bits: Vec<u64> = b.obs.iter().map(|v| u64::from(v.to_bits())).collect();
-    for _ in 0..steps {
+    for step in 0..steps {
+        if step == 50 {
+            // Blow-ups, as a numerical failure would leave them: NaN, infinity, an overflow to come.
+            env.state[slot(3, idx::SHAFT_TWIST)] = f64::NAN;
+            env.state[slot(12, idx::WHEEL_SPEED)] = f64::INFINITY;
+            env.state[slot(20, idx::ENGINE_SPEED)] = 1e305;
+        }
         let a: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect();
         b.step(&mut env, &a).unwrap();
         bits.extend(b.obs.iter().map(|v| u64::from(v.to_bits())));

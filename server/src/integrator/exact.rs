@@ -694,9 +694,11 @@ impl PiecewiseExact {
             }
             left = left & !these;
         }
-        for v in x.iter() {
-            slow = slow | !v.finite();
-        }
+        // Non-finite lanes (which `substep_own` leaves as they are): a non-finite start makes the
+        // end non-finite (every column of a propagator has a nonzero diagonal), and so its sum;
+        // a sum that overflows only sends a finite lane the long way.
+        let sum = y.iter().fold(F::splat(0.0), |a, &b| a + b);
+        slow = slow | !sum.finite();
         if self.locate_events {
             // The quiet case of `first_exit`: both twists end in their regions and move monotonically.
             for (element, code) in Element::BOTH.into_iter().zip(codes) {
