@@ -37,10 +37,12 @@ impl SpringLaw {
     /// Spring torque [N·m] at twist `dtheta` [rad].
     #[inline]
     pub fn torque(&self, dtheta: f64) -> f64 {
-        self.torque_of(dtheta)
+        let (k, c) = self.affine(self.region(dtheta));
+        k * dtheta + c
     }
 
-    /// [`SpringLaw::torque`] of one twist or of a lane vector of them.
+    /// [`SpringLaw::torque`] of one twist or of a lane vector of them, with its bits (a test holds
+    /// them; one twist keeps the branches, which are cheaper than selects for it).
     #[inline(always)]
     pub fn torque_of<T: Real>(&self, dtheta: T) -> T {
         match *self {
@@ -175,6 +177,26 @@ mod tests {
 
     const CLUTCH: SpringLaw = SpringLaw::TwoStage { m1: 10.0, m2: 527.12, alpha: 0.001 };
     const LASH: SpringLaw = SpringLaw::TwoStage { m1: 0.0001, m2: 10000.0, alpha: 0.0873 };
+
+    #[test]
+    fn lane_torques_and_regions_have_the_scalar_bits() {
+        use crate::lanes::{F, W};
+        for law in [CLUTCH, LASH, SpringLaw::Linear { k: 3.0 }] {
+            let alpha = match law {
+                SpringLaw::TwoStage { alpha, .. } => alpha,
+                SpringLaw::Linear { .. } => 1.0,
+            };
+            let twists = [-2.0 * alpha, -alpha, -0.5 * alpha, -0.0, 0.0, alpha, 3.0 * alpha, f64::NAN, f64::INFINITY];
+            for start in 0..twists.len() {
+                let g = F::from_fn(|l| twists[(start + l) % twists.len()]);
+                let (t, r) = (law.torque_of(g), law.region_code(g));
+                for l in 0..W {
+                    assert_eq!(t.0[l].to_bits(), law.torque(g.0[l]).to_bits(), "{law:?} at {}", g.0[l]);
+                    assert_eq!(r.0[l], law.region(g.0[l]) as usize as f64, "{law:?} at {}", g.0[l]);
+                }
+            }
+        }
+    }
 
     #[test]
     fn continuous_at_the_knees() {

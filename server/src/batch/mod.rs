@@ -9,7 +9,10 @@
 //! ```
 //!
 //! Plant state is stored structure-of-arrays in blocks of [`LANES`] instances (for each block, each
-//! state variable's lanes are contiguous). Every instance owns its RNG (seeded from the batch seed
+//! state variable's lanes are contiguous). TipIn periods of the nominal plant without the
+//! compensator run [`W`] instances at a time as lane vectors ([`step_lanes`]); the rest, and
+//! groups of fewer than [`MIN_LANES`] instances, one at a time. Both give the same bits (the
+//! kernels are generic over one instance and a lane vector, see [`crate::lanes`]). Every instance owns its RNG (seeded from the batch seed
 //! plus its index, as Gymnasium seeds sub-environments), its scenario and clocks, so results are
 //! bit-identical for any thread count and any split. Stepping allocates nothing per instance.
 
@@ -552,8 +555,10 @@ impl Job<'_> {
     /// Runs the job with the widest vector instructions the CPU has (the wheel and binaries are
     /// built for baseline x86-64; the results are the same bits either way, as nothing is fused).
     fn run(&mut self, ctx: &Ctx<'_>) {
+        // The AVX-512 build only for lanes: one instance at a time runs slower in it than in
+        // the AVX2 build (measured at N = 1).
         #[cfg(target_arch = "x86_64")]
-        if crate::cpu::avx512() {
+        if ctx.lanes && self.inst.len() >= MIN_LANES && crate::cpu::avx512() {
             // SAFETY: the CPU has AVX-512F (checked just above).
             return unsafe { self.run_avx512(ctx) };
         }

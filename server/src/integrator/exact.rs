@@ -64,18 +64,25 @@ impl ModePropagator {
     /// `½ Cd ρ A rw³`.
     #[inline(always)]
     pub fn apply(&self, drag: f64, x: &State, te: f64) -> State {
-        State::from(self.apply_to(drag, &x.data.0[0], te))
+        let w = idx::WHEEL_SPEED;
+        let tl0 = drag * x[w] * x[w].abs();
+        let mut pred = State::from_fn(|r, _| self.gc[r] + self.gb[r] * te - self.gd[r] * tl0);
+        pred.gemv(1.0, &self.phi, x, 1.0);
+        let tl1 = drag * pred[w] * pred[w].abs();
+        pred.axpy(-0.5 * (tl1 - tl0), &self.gd, 1.0);
+        pred
     }
 
-    /// [`ModePropagator::apply`] to one state or to a lane vector of them (all in this mode).
+    /// [`ModePropagator::apply`] to a lane vector of states (all in this mode), with its bits
+    /// (`apply_to_lanes_gives_the_bits_of_apply`): each row's terms in column order, as
+    /// nalgebra's gemv adds them. One instance keeps nalgebra's product, which the compiler
+    /// vectorises across rows; this one runs row by row, so that it vectorises across lanes.
     #[inline(always)]
     pub fn apply_to<T: Real>(&self, drag: f64, x: &[T; NX], te: T) -> [T; NX] {
         let w = idx::WHEEL_SPEED;
         let c = T::splat;
         let tl0 = c(drag) * x[w] * x[w].abs();
         let mut pred = *x;
-        // Each row's terms in column order, the order nalgebra's gemv adds them in (index loops:
-        // iterator adaptors here let the compiler vectorise across rows instead of lanes).
         #[allow(clippy::needless_range_loop)]
         for r in 0..NX {
             let mut acc = c(self.gc[r]) + c(self.gb[r]) * te - c(self.gd[r]) * tl0;
@@ -766,6 +773,7 @@ impl Integrator for PiecewiseExact {
 mod tests {
     use super::*;
     use crate::integrator::Rk4;
+    use crate::lanes::W;
     use crate::model::{ModelKind, NX};
     use crate::params::DrivelineParams;
 
@@ -900,6 +908,28 @@ mod tests {
             assert_eq!(exact.flow(mode, &State::zeros(), 0.0, 0.0), State::zeros());
         }
         eprintln!("worst error of the partial flow against the exponential's: {worst}");
+    }
+
+    #[test]
+    fn apply_to_lanes_gives_the_bits_of_apply() {
+        let m = Driveline::new(DrivelineParams::default(), ModelKind::Nonlinear).unwrap();
+        let mut rng = crate::rng::Rng::new(3);
+        let drag = m.drag_coefficient();
+        for mode in m.modes() {
+            let p = ModePropagator::new(&m, mode, 1e-3);
+            for _ in 0..300 {
+                let xs: Vec<State> = (0..W).map(|_| State::from_fn(|_, _| rng.range(-50.0, 50.0))).collect();
+                let te = F::from_fn(|_| rng.range(-200.0, 300.0));
+                let lanes: [F; NX] = std::array::from_fn(|v| F::from_fn(|l| xs[l][v]));
+                let got = p.apply_to(drag, &lanes, te);
+                for (l, x) in xs.iter().enumerate() {
+                    let want = p.apply(drag, x, te.0[l]);
+                    for v in 0..NX {
+                        assert_eq!(got[v].0[l].to_bits(), want[v].to_bits(), "{mode:?} lane {l} var {v}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
