@@ -645,7 +645,9 @@ impl Job<'_> {
         let d = ctx.channels.len();
         let g1 = (g0 + W).min(self.inst.len());
         let insts = &mut self.inst[g0..g1];
-        let used: [bool; W] = std::array::from_fn(|l| insts.get(l).is_some_and(|s| !s.ended));
+        // Lanes need a pedal: a restored snapshot may hold other scenarios, stepped one at a time.
+        let used: [bool; W] =
+            std::array::from_fn(|l| insts.get(l).is_some_and(|s| !s.ended && matches!(s.scenario, Scenario::TipIn(_))));
         let mut out = [None; W];
         if used.iter().filter(|&&u| u).count() < MIN_LANES {
             // Stepped one at a time by the caller (fewer lanes than the vector's cost).
@@ -901,8 +903,7 @@ fn runs_in_lanes(cfg: &TaskConfig, comp: Option<&Compensator>) -> bool {
 }
 
 /// The substeps of up to [`W`] instances' periods at once, as lane vectors (the same bits as
-/// [`substeps`] for each). `lanes[l]` is the instance of lane `l`, `None` for unused lanes,
-/// which compute a copy of a used one.
+/// [`substeps`] for each). Lanes not `used` compute a copy of the first used one.
 #[inline(always)]
 fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &mut [Period; W], used: [bool; W]) {
     let Some(rep) = used.iter().position(|&u| u) else { return };

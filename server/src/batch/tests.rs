@@ -615,3 +615,26 @@ fn lanes_give_the_bits_of_single_instances() {
         assert!(lanes == alone, "{task} {opts}: the lanes changed the results");
     }
 }
+
+#[test]
+fn lanes_step_other_scenarios_one_at_a_time() {
+    // A snapshot can hand a TipIn batch a speed profile: such lanes leave the group, no panic.
+    let run = |alone: bool| {
+        crate::cpu::ONE_AT_A_TIME.store(alone, std::sync::atomic::Ordering::Relaxed);
+        let mut env = BatchEnv::new("TipIn-v0", 16, Some(2), &Value::Null, Some(1)).unwrap();
+        let mut b = Bufs::for_env(&env);
+        env.reset(None, None, &mut b.obs).unwrap();
+        let mut rng = Rng::new(4);
+        for i in [1, 5, 9] {
+            env.inst[i].scenario = Scenario::Speed(SpeedProfile::sample(&mut rng, 4.0));
+        }
+        let mut bits = Vec::new();
+        for _ in 0..20 {
+            b.step(&mut env, &[0.3; 16]).unwrap();
+            bits.extend(b.obs.iter().map(|v| v.to_bits()));
+        }
+        crate::cpu::ONE_AT_A_TIME.store(false, std::sync::atomic::Ordering::Relaxed);
+        bits
+    };
+    assert!(run(false) == run(true));
+}
