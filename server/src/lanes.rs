@@ -6,13 +6,15 @@
 //! instructions. Every lane of an [`F`] operation is the `f64` operation on that lane, in the same
 //! order and never fused, so a batch's lanes give the same bits as single instances.
 
-use std::ops::{Add, BitAnd, BitOr, Mul, Neg, Not, Sub};
+use std::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
 
 /// Instances per lane vector: one AVX-512 register of f64, two AVX2 ones.
 pub const W: usize = 8;
 
 /// The arithmetic the generic kernels use.
-pub trait Real: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Neg<Output = Self> {
+pub trait Real:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self>
+{
     /// A per-lane truth value.
     type Mask: Copy + BitAnd<Output = Self::Mask> + BitOr<Output = Self::Mask> + Not<Output = Self::Mask>;
     fn splat(v: f64) -> Self;
@@ -215,6 +217,13 @@ impl Mul for F {
         self.zip(b, |a, b| a * b)
     }
 }
+impl Div for F {
+    type Output = F;
+    #[inline(always)]
+    fn div(self, b: F) -> F {
+        self.zip(b, |a, b| a / b)
+    }
+}
 impl Neg for F {
     type Output = F;
     #[inline(always)]
@@ -285,6 +294,7 @@ mod tests {
         check(a + b, &|x, y| x + y);
         check(a - b, &|x, y| x - y);
         check(a * b, &|x, y| x * y);
+        check(a / b, &|x, y| x / y);
         check(-a, &|x, _| -x);
         check(Real::abs(a), &|x, _| x.abs());
         check(Real::max(a, b), &|x, y| x.max(y));

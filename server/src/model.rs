@@ -139,20 +139,29 @@ impl Driveline {
     /// `dx/dt` at state `x` under engine torque `te` [N·m], straight from eqs. (1)–(11).
     #[inline]
     pub fn derivative(&self, x: &State, te: f64) -> State {
+        State::from(self.derivative_of(&x.data.0[0], te))
+    }
+
+    /// [`Driveline::derivative`] of one state or of a lane vector of them.
+    #[inline(always)]
+    pub fn derivative_of<T: Real>(&self, x: &[T; NX], te: T) -> [T; NX] {
         let p = &self.params;
-        let t_cl = p.Ccl * (x[ENGINE_SPEED] - x[TRANS_SPEED]) + self.clutch.torque(x[CLUTCH_TWIST]);
-        let t_ts = self.backlash.torque(x[BACKLASH_TWIST]);
-        let t_w = p.Cs * (x[COUPLING_SPEED] - x[WHEEL_SPEED]) + p.Ks * x[SHAFT_TWIST];
-        let t_l = p.drag_torque(x[WHEEL_SPEED]);
-        State::from([
+        let c = T::splat;
+        let t_cl = c(p.Ccl) * (x[ENGINE_SPEED] - x[TRANS_SPEED]) + self.clutch.torque_of(x[CLUTCH_TWIST]);
+        let t_ts = self.backlash.torque_of(x[BACKLASH_TWIST]);
+        let t_w = c(p.Cs) * (x[COUPLING_SPEED] - x[WHEEL_SPEED]) + c(p.Ks) * x[SHAFT_TWIST];
+        // `DrivelineParams::drag_torque`, in its order.
+        let w = x[WHEEL_SPEED];
+        let t_l = c(self.drag) * w * w.abs();
+        [
             x[ENGINE_SPEED] - x[TRANS_SPEED],
-            x[TRANS_SPEED] / p.tr - x[COUPLING_SPEED],
+            x[TRANS_SPEED] / c(p.tr) - x[COUPLING_SPEED],
             x[COUPLING_SPEED] - x[WHEEL_SPEED],
-            (te - t_cl - p.be * x[ENGINE_SPEED]) / p.Je,
-            (t_cl - t_ts / p.tr - p.bt * x[TRANS_SPEED]) / p.Jt,
-            (t_ts - t_w - p.bco * x[COUPLING_SPEED]) / p.Jco,
-            (t_w - t_l - p.beq * x[WHEEL_SPEED]) / p.Jeq,
-        ])
+            (te - t_cl - c(p.be) * x[ENGINE_SPEED]) / c(p.Je),
+            (t_cl - t_ts / c(p.tr) - c(p.bt) * x[TRANS_SPEED]) / c(p.Jt),
+            (t_ts - t_w - c(p.bco) * x[COUPLING_SPEED]) / c(p.Jco),
+            (t_w - t_l - c(p.beq) * x[WHEEL_SPEED]) / c(p.Jeq),
+        ]
     }
 
     /// The affine piece of the dynamics in `mode`, without drag:

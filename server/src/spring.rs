@@ -139,19 +139,39 @@ impl SpringLaw {
     }
 
     /// The twist [rad] at which this law gives `torque` [N·m] (the laws are strictly increasing).
+    #[inline]
     pub fn twist_for(&self, torque: f64) -> f64 {
+        self.twist_for_of(torque)
+    }
+
+    /// [`SpringLaw::twist_for`] of one torque or of a lane vector of them.
+    #[inline(always)]
+    pub fn twist_for_of<T: Real>(&self, torque: T) -> T {
         match *self {
             SpringLaw::TwoStage { m1, m2, alpha } => {
                 let knee = m1 * alpha;
-                if torque > knee {
-                    alpha + (torque - knee) / m2
-                } else if torque < -knee {
-                    -alpha + (torque + knee) / m2
-                } else {
-                    torque / m1
-                }
+                let (c, t) = (T::splat, torque);
+                let outer =
+                    T::select(t.gt(c(knee)), c(alpha) + (t - c(knee)) / c(m2), c(-alpha) + (t + c(knee)) / c(m2));
+                T::select(t.gt(c(knee)) | t.lt(c(-knee)), outer, t / c(m1))
             }
-            SpringLaw::Linear { k } => torque / k,
+            SpringLaw::Linear { k } => torque / T::splat(k),
+        }
+    }
+
+    /// `(k, c)` of [`SpringLaw::affine`] for a region code ([`SpringLaw::region_code`]) or a
+    /// lane vector of them.
+    #[inline(always)]
+    pub fn affine_of<T: Real>(&self, code: T) -> (T, T) {
+        let c = T::splat;
+        match *self {
+            SpringLaw::TwoStage { m1, m2, alpha } => {
+                let (upper, lower) = (code.eq(c(2.0)), code.eq(c(0.0)));
+                let k = T::select(upper | lower, c(m2), c(m1));
+                let off = T::select(upper, c((m1 - m2) * alpha), T::select(lower, c((m2 - m1) * alpha), c(0.0)));
+                (k, off)
+            }
+            SpringLaw::Linear { k } => (c(k), c(0.0)),
         }
     }
 
@@ -193,6 +213,15 @@ mod tests {
                 for l in 0..W {
                     assert_eq!(t.0[l].to_bits(), law.torque(g.0[l]).to_bits(), "{law:?} at {}", g.0[l]);
                     assert_eq!(r.0[l], law.region(g.0[l]) as usize as f64, "{law:?} at {}", g.0[l]);
+                }
+                // The inverse, at torques in every region, and each region's (k, c).
+                let torques = law.torque_of(g) * F::splat(1.5);
+                let back = law.twist_for_of(torques);
+                let (k, c) = law.affine_of(r);
+                for l in 0..W {
+                    assert_eq!(back.0[l].to_bits(), law.twist_for(torques.0[l]).to_bits(), "{law:?} at {}", g.0[l]);
+                    let want = law.affine(Region::ALL[r.0[l] as usize]);
+                    assert_eq!((k.0[l].to_bits(), c.0[l].to_bits()), (want.0.to_bits(), want.1.to_bits()));
                 }
             }
         }

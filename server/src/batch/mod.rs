@@ -9,8 +9,8 @@
 //! ```
 //!
 //! Plant state is stored structure-of-arrays in blocks of [`LANES`] instances (for each block, each
-//! state variable's lanes are contiguous). TipIn periods of the nominal plant without the
-//! compensator run [`W`] instances at a time as lane vectors ([`step_lanes`]); the rest, and
+//! state variable's lanes are contiguous). TipIn periods of the nominal plant (with or without the
+//! compensator) run [`W`] instances at a time as lane vectors ([`step_lanes`]); the rest, and
 //! groups of fewer than [`MIN_LANES`] instances, one at a time. Both give the same bits (the
 //! kernels are generic over one instance and a lane vector, see [`crate::lanes`]). Every instance owns its RNG (seeded from the batch seed
 //! plus its index, as Gymnasium seeds sub-environments), its scenario and clocks, so results are
@@ -22,7 +22,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use serde_json::Value;
 use thiserror::Error;
 
-use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
+use crate::compensator::{Compensator, CompensatorConfig, CompensatorState, side_code};
 use crate::integrator::{Integrator, PiecewiseExact};
 use crate::lanes::{F, Real, W};
 use crate::model::{Driveline, ModelKind, NX, Outputs, State, idx};
@@ -362,7 +362,7 @@ impl BatchEnv {
             channels: &self.channels,
             comp: self.comp.as_deref(),
             sub: &self.sub,
-            lanes: runs_in_lanes(&self.cfg, self.comp.as_deref()) && !crate::cpu::one_at_a_time(),
+            lanes: runs_in_lanes(&self.cfg) && !crate::cpu::one_at_a_time(),
         };
         for i in 0..n {
             if mask.is_none_or(|m| m[i]) {
@@ -409,7 +409,7 @@ impl BatchEnv {
             channels: &self.channels,
             comp: self.comp.as_deref(),
             sub: &self.sub,
-            lanes: runs_in_lanes(&self.cfg, self.comp.as_deref()) && !crate::cpu::one_at_a_time(),
+            lanes: runs_in_lanes(&self.cfg) && !crate::cpu::one_at_a_time(),
         };
         // Jobs of whole blocks, none for small batches.
         let blocks = n.div_ceil(LANES);
@@ -867,13 +867,9 @@ fn substeps(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, p: &mut Period) {
     let (applied, te0) = (p.applied, p.te0);
     for k in 0..sub.n {
         if let Some(c) = ctx.comp {
-            // The compensator answers the command every substep. Its inverse includes the actuator
-            // lag: it asks for the torque that brings the lagged engine torque to its demand within
-            // the substep (within the limits); its internal model is driven by what the engine gives.
-            let demand = c.torque(&inst.comp, applied);
-            let ask = if lag > 0.0 { c.clip((demand - p.te_now * sub.decay) / (1.0 - sub.decay)) } else { demand };
-            let te = ask + (p.te_now - ask) * sub.decay_half;
-            p.te_now = ask + (p.te_now - ask) * sub.decay;
+            // The compensator answers the command every substep; its internal model is driven by
+            // what the engine gives.
+            let te = compensated(c, sub, lag, c.torque(&inst.comp, applied), &mut p.te_now);
             integ.substep_own(x, te);
             c.advance(&mut inst.comp, h, applied, te);
         } else {
@@ -896,10 +892,23 @@ fn substeps(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, p: &mut Period) {
     }
 }
 
+/// The compensated actuator over one substep, for one instance or a lane vector. The inverse
+/// includes the actuator lag: it asks for the torque that brings the lagged engine torque to the
+/// compensator's `demand` within the substep (within the limits). Returns the engine torque at the
+/// substep's midpoint and moves `te_now` to its end.
+#[inline(always)]
+fn compensated<T: Real>(c: &Compensator, sub: &Substeps, lag: f64, demand: T, te_now: &mut T) -> T {
+    let k = T::splat;
+    let ask = if lag > 0.0 { c.clip((demand - *te_now * k(sub.decay)) / k(1.0 - sub.decay)) } else { demand };
+    let te = ask + (*te_now - ask) * k(sub.decay_half);
+    *te_now = ask + (*te_now - ask) * k(sub.decay);
+    te
+}
+
 /// Whether this batch's periods run [`W`] instances at a time ([`step_lanes`]): TipIn tasks of
-/// the nominal plant without the compensator (the rest run one instance at a time).
-fn runs_in_lanes(cfg: &TaskConfig, comp: Option<&Compensator>) -> bool {
-    cfg.task.family == Family::TipIn && cfg.randomize.is_empty() && comp.is_none() && !cfg.noop_model
+/// the nominal plant, with or without the compensator (the rest run one instance at a time).
+fn runs_in_lanes(cfg: &TaskConfig) -> bool {
+    cfg.task.family == Family::TipIn && cfg.randomize.is_empty() && !cfg.noop_model
 }
 
 /// The substeps of up to [`W`] instances' periods at once, as lane vectors (the same bits as
@@ -918,10 +927,20 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
     let mut x = [zero; NX];
     let (mut applied, mut te0, mut w_rigid) = (zero, zero, zero);
     let (mut e_prev, mut j_prev, mut e_sq, mut j_sq, mut j_peak) = (zero, zero, zero, zero, zero);
+    // The compensator's memories: its model's and twin's states, the side, the lagged torque.
+    let comp = ctx.comp;
+    let (mut xn, mut xl, mut side, mut te_now) = ([zero; NX], [zero; NX], zero, zero);
     for l in 0..W {
-        let (p, xl) = (&ps[lane(l)], &xs[lane(l)]);
+        let (p, xs) = (&ps[lane(l)], &xs[lane(l)]);
         for (v, lanes) in x.iter_mut().enumerate() {
-            lanes.0[l] = xl[v];
+            lanes.0[l] = xs[v];
+        }
+        if comp.is_some() {
+            let m = &insts[lane(l)].comp;
+            for v in 0..NX {
+                (xn[v].0[l], xl[v].0[l]) = (m.model[v], m.twin[v]);
+            }
+            (side.0[l], te_now.0[l]) = (side_code(m.side), p.te_now);
         }
         (applied.0[l], te0.0[l], w_rigid.0[l]) = (p.applied, p.te0, insts[lane(l)].w_rigid);
         (e_prev.0[l], j_prev.0[l]) = (p.e_prev, p.j_prev);
@@ -931,8 +950,17 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
     let mut demand = pedal.value();
     let mut end = None;
     for k in 0..sub.n {
-        let te = if lag > 0.0 { applied + (te0 - applied) * F::splat(sub.lag_decay[k]) } else { applied };
+        let te = if let Some(c) = comp {
+            compensated(c, sub, lag, c.clip(c.demand_of(&xn, &xl, side, applied)), &mut te_now)
+        } else if lag > 0.0 {
+            applied + (te0 - applied) * F::splat(sub.lag_decay[k])
+        } else {
+            applied
+        };
         integ.substep_lanes(&mut x, te);
+        if let Some(c) = comp {
+            c.advance_lanes(&mut xn, &mut xl, &mut side, applied, te);
+        }
         pedal.advance();
         rigid.apply_to(&mut w_rigid, pedal.value().clamp(lo, hi));
         pedal.advance();
@@ -961,6 +989,13 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
         }
         insts[l].w_rigid = w_rigid.0[l];
         xs[l] = State::from_fn(|v, _| x[v].0[l]);
+        if comp.is_some() {
+            let m = &mut insts[l].comp;
+            m.model = State::from_fn(|v, _| xn[v].0[l]);
+            m.twin = State::from_fn(|v, _| xl[v].0[l]);
+            m.side = crate::spring::Region::ALL[side.0[l] as usize];
+            p.te_now = te_now.0[l];
+        }
     }
 }
 

@@ -582,6 +582,8 @@ fn run_random(task: &str, n: usize, seed: u64, steps: usize, opts: &Value) -> Ve
             env.state[slot(3, idx::SHAFT_TWIST)] = f64::NAN;
             env.state[slot(12, idx::WHEEL_SPEED)] = f64::INFINITY;
             env.state[slot(20, idx::ENGINE_SPEED)] = 1e305;
+            // And in a compensator's memory (unused without it).
+            env.inst[28].comp.twin[idx::WHEEL_SPEED] = f64::NAN;
         }
         let a: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect();
         b.step(&mut env, &a).unwrap();
@@ -591,6 +593,11 @@ fn run_random(task: &str, n: usize, seed: u64, steps: usize, opts: &Value) -> Ve
         bits.extend(b.final_obs.iter().map(|v| u64::from(v.to_bits())));
     }
     bits.extend((0..n).flat_map(|i| env.state_of(i).unwrap().iter().map(|v| v.to_bits()).collect::<Vec<_>>()));
+    for inst in &env.inst {
+        let c = &inst.comp;
+        bits.extend(c.model.iter().chain(&c.twin).map(|v| v.to_bits()));
+        bits.push(c.side as u64);
+    }
     bits
 }
 
@@ -599,15 +606,17 @@ fn lanes_give_the_bits_of_single_instances() {
     // TipIn periods of the nominal plant run W instances at a time; each lane must get the bits it
     // gets stepped alone: random actions (lash crossings, the slow path of some lanes), a partial
     // last group, autoresets of some lanes mid-run in both modes, delay, no lag, noise, the linear
-    // twin, a fixed scenario.
+    // twin, a fixed scenario, the compensator (with and without lag).
     let cases = [
         ("TipIn-v0", json!({})),
+        ("TipIn-v0", json!({"compensator": true})),
+        ("TipIn-v0", json!({"compensator": true, "lag_tau": 0.0, "delay_steps": 1, "episode_seconds": 0.4})),
         ("TipIn-v0", json!({"episode_seconds": 0.3, "delay_steps": 2, "lag_tau": 0.0})),
         ("TipIn-v0", json!({"episode_seconds": 0.25, "autoreset_mode": "same_step", "noise": 1.0})),
         ("TipIn-v0", json!({"scenario": {"t0": 20.0, "t1": 250.0, "onset": 0.05, "zeta": 0.7, "omega_n": 15.0}})),
     ];
     for (task, opts) in cases {
-        assert!(runs_in_lanes(&TaskConfig::from_json(task, &opts).unwrap(), None), "{opts}");
+        assert!(runs_in_lanes(&TaskConfig::from_json(task, &opts).unwrap()), "{opts}");
         let lanes = run_random(task, 37, 9, 150, &opts);
         crate::cpu::ONE_AT_A_TIME.store(true, std::sync::atomic::Ordering::Relaxed);
         let alone = run_random(task, 37, 9, 150, &opts);

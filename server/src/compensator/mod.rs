@@ -31,7 +31,8 @@ pub mod study;
 
 use crate::error::ParamError;
 use crate::integrator::{Integrator, PiecewiseExact};
-use crate::model::{Driveline, ModelKind, State, idx};
+use crate::lanes::{F, Real};
+use crate::model::{Driveline, ModelKind, NX, State, idx};
 use crate::params::DrivelineParams;
 use crate::spring::Region;
 
@@ -129,48 +130,52 @@ impl Compensator {
     /// The engine torque to apply now for command `u`, inside the limits.
     #[inline]
     pub fn torque(&self, s: &CompensatorState, u: f64) -> f64 {
-        self.demand(s, u).clamp(self.config.limits.0, self.config.limits.1)
+        self.clip(self.demand(s, u))
     }
 
     /// `te` inside the engine's limits.
-    #[inline]
-    pub fn clip(&self, te: f64) -> f64 {
+    #[inline(always)]
+    pub fn clip<T: Real>(&self, te: T) -> T {
         te.clamp(self.config.limits.0, self.config.limits.1)
     }
 
     /// The inverse's torque before the limits [N·m].
+    #[inline]
     pub fn demand(&self, s: &CompensatorState, u: f64) -> f64 {
+        self.demand_of(&s.model.data.0[0], &s.twin.data.0[0], side_code(s.side), u)
+    }
+
+    /// [`Compensator::demand`] of one memory or of a lane vector of them: the model's and the
+    /// twin's states and the side's region code ([`crate::spring::SpringLaw::region_code`]).
+    #[inline(always)]
+    pub fn demand_of<T: Real>(&self, xn: &[T; NX], xl: &[T; NX], side: T, u: T) -> T {
         use idx::*;
         let (nl, lin) = (self.nonlinear.model(), self.linear.model());
         let p = &nl.params;
+        let c = T::splat;
         let wb = self.config.omega_b;
-        let u = self.command(u);
-        let (xn, xl) = (&s.model, &s.twin);
-        let fl = lin.derivative(xl, u);
-        let fn_ = nl.derivative(xn, 0.0);
-        let t_l = lin.backlash.torque(xl[BACKLASH_TWIST]);
-        let t_n = nl.backlash.torque(xn[BACKLASH_TWIST]);
+        let u = self.clip(u);
+        let fl = lin.derivative_of(xl, u);
+        let fn_ = nl.derivative_of(xn, c(0.0));
+        let t_l = lin.backlash.torque_of(xl[BACKLASH_TWIST]);
+        let t_n = nl.backlash.torque_of(xn[BACKLASH_TWIST]);
         // Target twist and its derivatives along the twin (contact slope: away from the jumps the
-        // target moves exactly as the twin's torque does).
+        // target moves exactly as the twin's torque does). At rest, the inverse law; on a side,
+        // that side's affine piece.
         let contact = p.M2bl / p.Kbl;
-        let target = match s.side {
-            Region::Inner => nl.backlash.twist_for(t_l),
-            side => {
-                let (k, c) = nl.backlash.affine(side);
-                (t_l - c) / k
-            }
-        };
-        let rate = fl[BACKLASH_TWIST] / contact;
-        let accel = (fl[TRANS_SPEED] / p.tr - fl[COUPLING_SPEED]) / contact;
+        let (k, off) = nl.backlash.affine_of(side);
+        let target = T::select(side.eq(c(1.0)), nl.backlash.twist_for_of(t_l), (t_l - off) / k);
+        let rate = fl[BACKLASH_TWIST] / c(contact);
+        let accel = (fl[TRANS_SPEED] / c(p.tr) - fl[COUPLING_SPEED]) / c(contact);
         let err = target - xn[BACKLASH_TWIST];
         let err_rate = rate - fn_[BACKLASH_TWIST];
-        let twist_accel = accel + 2.0 * wb * err_rate + wb * wb * err;
-        let trans_accel = p.tr * (twist_accel + fn_[COUPLING_SPEED]);
+        let twist_accel = accel + c(2.0 * wb) * err_rate + c(wb * wb) * err;
+        let trans_accel = c(p.tr) * (twist_accel + fn_[COUPLING_SPEED]);
         // Engine and transmission accelerate together, the clutch twisting as the twin's does.
-        u + (p.Je + p.Jt) * (trans_accel - fl[TRANS_SPEED])
-            + (t_n - t_l) / p.tr
-            + p.be * (xn[ENGINE_SPEED] - xl[ENGINE_SPEED])
-            + p.bt * (xn[TRANS_SPEED] - xl[TRANS_SPEED])
+        u + c(p.Je + p.Jt) * (trans_accel - fl[TRANS_SPEED])
+            + (t_n - t_l) / c(p.tr)
+            + c(p.be) * (xn[ENGINE_SPEED] - xl[ENGINE_SPEED])
+            + c(p.bt) * (xn[TRANS_SPEED] - xl[TRANS_SPEED])
     }
 
     /// Advances the memory by `dt` after command `u` was answered with the applied torque `te`.
@@ -178,23 +183,41 @@ impl Compensator {
     pub fn advance(&self, s: &mut CompensatorState, dt: f64, u: f64, te: f64) {
         self.nonlinear.advance(&mut s.model, dt, te);
         self.linear.advance(&mut s.twin, dt, self.command(u));
-        let t_l = self.linear.model().backlash.torque(s.twin[idx::BACKLASH_TWIST]);
-        if t_l > HYSTERESIS {
-            s.side = Region::Upper;
-        } else if t_l < -HYSTERESIS {
-            s.side = Region::Lower;
-        }
+        s.side = Region::ALL[self.side_after(s.twin[idx::BACKLASH_TWIST], side_code(s.side)) as usize];
+    }
+
+    /// [`Compensator::advance`] of [`crate::lanes::W`] memories by one substep ([`Compensator::substep`]).
+    #[inline(always)]
+    pub fn advance_lanes(&self, xn: &mut [F; NX], xl: &mut [F; NX], side: &mut F, u: F, te: F) {
+        self.nonlinear.substep_lanes(xn, te);
+        self.linear.substep_lanes(xl, self.clip(u));
+        *side = self.side_after(xl[idx::BACKLASH_TWIST], *side);
+    }
+
+    /// The side's region code after the twin reached twist `twist`: the twin's torque beyond the
+    /// hysteresis picks the side it pushes on.
+    #[inline(always)]
+    fn side_after<T: Real>(&self, twist: T, side: T) -> T {
+        let t_l = self.linear.model().backlash.torque_of(twist);
+        let c = T::splat;
+        T::select(t_l.gt(c(HYSTERESIS)), c(2.0), T::select(t_l.lt(c(-HYSTERESIS)), c(0.0), side))
     }
 
     /// The command the twin follows: `u` inside the engine's limits (a command beyond what the
     /// engine can give cannot be followed with or without compensation).
     #[inline]
     pub fn command(&self, u: f64) -> f64 {
-        u.clamp(self.config.limits.0, self.config.limits.1)
+        self.clip(u)
     }
 
     /// Substep the compensator is meant to be updated at [s].
     pub fn substep(&self) -> f64 {
         self.nonlinear.max_substep()
     }
+}
+
+/// A region's code, as [`crate::spring::SpringLaw::region_code`] gives it.
+#[inline(always)]
+pub fn side_code(r: Region) -> f64 {
+    r as usize as f64
 }
