@@ -21,6 +21,8 @@ pub trait Real:
     fn abs(self) -> Self;
     /// [`f64::max`] per lane.
     fn max(self, other: Self) -> Self;
+    /// [`f64::min`] per lane.
+    fn min(self, other: Self) -> Self;
     /// [`f64::clamp`] per lane.
     fn clamp(self, lo: f64, hi: f64) -> Self;
     fn gt(self, other: Self) -> Self::Mask;
@@ -44,6 +46,10 @@ impl Real for f64 {
     #[inline(always)]
     fn max(self, other: Self) -> Self {
         f64::max(self, other)
+    }
+    #[inline(always)]
+    fn min(self, other: Self) -> Self {
+        f64::min(self, other)
     }
     #[inline(always)]
     fn clamp(self, lo: f64, hi: f64) -> Self {
@@ -247,6 +253,10 @@ impl Real for F {
         self.zip(other, f64::max)
     }
     #[inline(always)]
+    fn min(self, other: Self) -> Self {
+        self.zip(other, f64::min)
+    }
+    #[inline(always)]
     fn clamp(self, lo: f64, hi: f64) -> Self {
         self.map(|a| a.clamp(lo, hi))
     }
@@ -298,6 +308,7 @@ mod tests {
         check(-a, &|x, _| -x);
         check(Real::abs(a), &|x, _| x.abs());
         check(Real::max(a, b), &|x, y| x.max(y));
+        check(Real::min(a, b), &|x, y| x.min(y));
         check(Real::clamp(a, -1.0, 2.0), &|x, _| x.clamp(-1.0, 2.0));
         check(F::select(a.gt(b), a, b), &|x, y| if x > y { x } else { y });
         check(F::select(a.lt(b) | a.eq(b), a, b), &|x, y| if x <= y { x } else { y });

@@ -244,9 +244,15 @@ impl PiecewiseExact {
     /// One substep of length `hs` from `x`, with `full` giving the propagator over `hs` per mode.
     #[inline(always)]
     fn substep(&self, x: &mut State, hs: f64, te: f64, full: &mut Propagators<'_>) {
-        let drag = self.model.drag_coefficient();
-        let mut mode = self.model.mode_of(x);
-        let first = full.get(&self.model, mode).apply(drag, x, te);
+        let mode = self.model.mode_of(x);
+        let first = full.get(&self.model, mode).apply(self.model.drag_coefficient(), x, te);
+        self.substep_from(x, mode, first, hs, te);
+    }
+
+    /// [`PiecewiseExact::substep`] from `x` in `mode`, given `first`, the state `hs` later in
+    /// that mode.
+    #[inline(always)]
+    fn substep_from(&self, x: &mut State, mut mode: Mode, first: State, hs: f64, te: f64) {
         if !self.locate_events {
             *x = first;
             return;
@@ -563,28 +569,45 @@ fn hermite(g0: f64, d0: f64, g1: f64, d1: f64, s: f64) -> f64 {
 /// Bounds of the cubic Hermite interpolant on [0, 1]: the hull of its Bernstein control points
 /// `g0, g0 + d0/3, g1 − d1/3, g1`, which contains the curve. Most slow-path checks are a twist
 /// whose rate changed sign far from any boundary; the hull rules those out without the scan.
-struct HermiteHull {
-    lo: f64,
-    hi: f64,
+/// Generic, so that lanes rule them out as vectors (same bits).
+struct HermiteHull<T = f64> {
+    lo: T,
+    hi: T,
     /// Above the rounding of [`hermite`] at any sample (some hundreds of ulp of the data's size).
-    margin: f64,
+    margin: T,
 }
 
-impl HermiteHull {
-    fn new(g0: f64, d0: f64, g1: f64, d1: f64) -> Self {
-        let (b1, b2) = (g0 + d0 / 3.0, g1 - d1 / 3.0);
+impl<T: Real> HermiteHull<T> {
+    #[inline(always)]
+    fn new(g0: T, d0: T, g1: T, d1: T) -> Self {
+        let third = T::splat(3.0);
+        let (b1, b2) = (g0 + d0 / third, g1 - d1 / third);
         Self {
             lo: g0.min(g1).min(b1).min(b2),
             hi: g0.max(g1).max(b1).max(b2),
-            margin: 1e-13 * (g0.abs() + g1.abs() + d0.abs() + d1.abs()),
+            margin: T::splat(1e-13) * (g0.abs() + g1.abs() + d0.abs() + d1.abs()),
         }
     }
 
+    /// The interpolant stays below `boundary` (false for NaN data).
+    #[inline(always)]
+    fn clear_below(&self, boundary: T) -> T::Mask {
+        (self.hi + self.margin).lt(boundary)
+    }
+
+    /// The interpolant stays above `boundary` (false for NaN data).
+    #[inline(always)]
+    fn clear_above(&self, boundary: T) -> T::Mask {
+        (self.lo - self.margin).gt(boundary)
+    }
+}
+
+impl HermiteHull {
     /// The interpolant stays on the near side of `boundary` when moving in direction `dir`, so
     /// [`first_positive`] would find no sample beyond it (false for NaN data: scan then).
     #[inline]
     fn clear_of(&self, boundary: f64, dir: f64) -> bool {
-        if dir > 0.0 { self.hi + self.margin < boundary } else { self.lo - self.margin > boundary }
+        if dir > 0.0 { self.clear_below(boundary) } else { self.clear_above(boundary) }
     }
 }
 
@@ -707,15 +730,23 @@ impl PiecewiseExact {
         let sum = y.iter().fold(F::splat(0.0), |a, &b| a + b);
         slow = slow | !sum.finite();
         if self.locate_events {
-            // The quiet case of `first_exit`: both twists end in their regions and move monotonically.
             for (element, code) in Element::BOTH.into_iter().zip(codes) {
-                let law = self.law(element);
-                if matches!(law, SpringLaw::Linear { .. }) {
+                let SpringLaw::TwoStage { alpha, .. } = *self.law(element) else { continue };
+                let i = element.twist_index();
+                let (r0, r1) = (self.twist_rate_of(element, x), self.twist_rate_of(element, &y));
+                // The quiet case of `first_exit`: the twist ends in its region, moving monotonically.
+                let quiet = self.law(element).region_code(y[i]).eq(code) & (r0 * r1).ge(F::splat(0.0));
+                if quiet.all() {
                     continue;
                 }
-                let i = element.twist_index();
-                let rates = self.twist_rate_of(element, x) * self.twist_rate_of(element, &y);
-                slow = slow | !(law.region_code(y[i]).eq(code) & rates.ge(F::splat(0.0)));
+                // Else the first test of `first_exit_slow`: the interpolant's hull clear of the
+                // region's boundaries (an inner twist has two, a second-stage one the knee).
+                let h = F::splat(self.h);
+                let hull = HermiteHull::new(x[i], r0 * h, y[i], r1 * h);
+                let (c, inner) = (F::splat, code.eq(F::splat(1.0)));
+                let below = code.eq(c(2.0)) | hull.clear_below(F::select(inner, c(alpha), c(-alpha)));
+                let above = code.eq(c(0.0)) | hull.clear_above(F::select(inner, c(-alpha), c(alpha)));
+                slow = slow | !(quiet | (below & above));
             }
         }
         let x0 = *x;
@@ -725,12 +756,22 @@ impl PiecewiseExact {
         }
     }
 
+    /// The lanes `slow` of [`PiecewiseExact::substep_lanes`] one at a time, from their start
+    /// `x0`; `x` holds their ends in the mode they start in, where they have propagators.
     #[cold]
     #[inline(never)]
     fn substep_lanes_slow(&self, x0: &[F; NX], x: &mut [F; NX], te: F, slow: M) {
         for l in slow.lanes() {
             let mut xl = State::from_fn(|v, _| x0[v].0[l]);
-            self.substep_own(&mut xl, te.0[l]);
+            let mode = self.model.mode_of(&xl);
+            if !xl.iter().all(|v| v.is_finite()) {
+                // As `substep_own` leaves it.
+            } else if self.table[mode.index()].is_some() {
+                let first = State::from_fn(|v, _| x[v].0[l]);
+                self.substep_from(&mut xl, mode, first, self.h, te.0[l]);
+            } else {
+                self.substep_own(&mut xl, te.0[l]);
+            }
             for (v, lanes) in x.iter_mut().enumerate() {
                 lanes.0[l] = xl[v];
             }
