@@ -30,8 +30,8 @@ use crate::rigid::{RigidDriveline, RigidStep};
 use crate::rng::Rng;
 use crate::steady::steady_state;
 use crate::tasks::{
-    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, PedalLanes, PedalSampler, PedalTransition, Scenario,
-    SpeedProfile, TORQUE_LIMITS, TaskConfig, TipInScenario, channels,
+    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, PedalLanes, PedalSampler, PedalState, PedalTransition,
+    Scenario, SpeedProfile, TORQUE_LIMITS, TaskConfig, TipInScenario, channels,
 };
 
 /// Instances per structure-of-arrays block.
@@ -149,6 +149,8 @@ struct Instance {
     head: usize,
     /// The compensator's memory (unused without it).
     comp: CompensatorState,
+    /// The TipIn pedal filter's state at `t` (the next period's sampler resumes from it).
+    pedal_state: PedalState,
 }
 
 /// Read-only context shared by every worker.
@@ -289,6 +291,7 @@ impl BatchEnv {
             delay: vec![0.0; cfg.delay_steps],
             head: 0,
             comp: CompensatorState { model: State::zeros(), twin: State::zeros(), side: crate::spring::Region::Inner },
+            pedal_state: PedalState::default(),
         };
         let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
         let (pool, threads) = match threads {
@@ -720,6 +723,7 @@ fn reset_instance(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, seed: Optio
     if let Scenario::TipIn(s) = &inst.scenario {
         inst.pedal = PedalTransition::new(s, 0.5 * ctx.sub.h);
     }
+    inst.pedal_state = PedalState::default();
     *x = steady_state(&model, t0).unwrap_or_else(|_| State::zeros());
     inst.w_rigid = x[idx::WHEEL_SPEED];
     inst.t = 0.0;
@@ -831,7 +835,7 @@ fn begin(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, action: f32) -> Period {
     };
     // The TipIn demand on the half-substep grid (the rigid reference is advanced on the midpoints).
     let pedal = match &inst.scenario {
-        Scenario::TipIn(s) => Some(s.sampler(&inst.pedal, inst.t)),
+        Scenario::TipIn(s) => Some(s.resume(&inst.pedal, inst.t, inst.pedal_state)),
         Scenario::Speed(_) => None,
     };
     // TipIn: the rigid reference's step over one substep, the batch's for the nominal plant
@@ -889,6 +893,9 @@ fn substeps(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, p: &mut Period) {
         p.j_peak = p.j_peak.max(p.end.jerk.abs());
         p.e_prev = e;
         p.j_prev = p.end.jerk;
+    }
+    if let Some(pedal) = &p.pedal {
+        inst.pedal_state = pedal.state();
     }
 }
 
@@ -988,6 +995,7 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
             };
         }
         insts[l].w_rigid = w_rigid.0[l];
+        insts[l].pedal_state = pedal.state(l);
         xs[l] = State::from_fn(|v, _| x[v].0[l]);
         if comp.is_some() {
             let m = &mut insts[l].comp;

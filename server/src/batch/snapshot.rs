@@ -22,10 +22,10 @@ use crate::params::{DrivelineParams, PARAM_SPECS};
 use crate::rigid::RigidDriveline;
 use crate::rng::Rng;
 use crate::spring::Region;
-use crate::tasks::{PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS, TipInScenario};
+use crate::tasks::{PedalState, PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS, TipInScenario};
 
 const MAGIC: &[u8; 8] = b"DRVLSNAP";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 /// The configuration a snapshot belongs to: task name and resolved options, as canonical JSON.
 fn fingerprint(env: &BatchEnv) -> String {
@@ -271,6 +271,10 @@ fn write_instance(w: &mut Writer, inst: &Instance) {
     w.len(inst.head);
     inst.comp.model.iter().chain(inst.comp.twin.iter()).for_each(|&v| w.f64(v));
     w.u8(inst.comp.side as u8);
+    let p = inst.pedal_state;
+    w.f64(p.y);
+    w.f64(p.dy);
+    w.u8(u8::from(p.moving));
 }
 
 fn read_instance(r: &mut Reader<'_>, env: &BatchEnv, old: &Instance, started: bool) -> Result<Instance, EnvError> {
@@ -346,7 +350,14 @@ fn read_instance(r: &mut Reader<'_>, env: &BatchEnv, old: &Instance, started: bo
         v @ 0..=2 => Region::ALL[v as usize],
         v => return Err(invalid(format!("unknown backlash side {v}"))),
     };
+    let pedal_state =
+        PedalState { y: r.f64("pedal state")?, dy: r.f64("pedal rate")?, moving: r.bool("pedal moving")? };
+    // The filter's `y − 1` of a step response stays within (−2, 2) (an overshoot below 100 %).
+    if pedal_state.y.abs() > 2.0 || (!pedal_state.moving && (pedal_state.y, pedal_state.dy) != (0.0, 0.0)) {
+        return Err(invalid(format!("pedal state {pedal_state:?} is no step response's")));
+    }
     Ok(Instance {
+        pedal_state,
         rng,
         model,
         rigid,

@@ -9,7 +9,9 @@ mod config;
 mod scenario;
 
 pub use self::config::{AutoresetMode, ConfigError, OPTION_NAMES, Observe, RewardWeights, TORQUE_LIMITS, TaskConfig};
-pub use self::scenario::{PedalLanes, PedalSampler, PedalTransition, Scenario, SpeedProfile, TipInScenario};
+pub use self::scenario::{
+    PedalLanes, PedalSampler, PedalState, PedalTransition, Scenario, SpeedProfile, TipInScenario,
+};
 
 /// The two task families.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

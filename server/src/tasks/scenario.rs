@@ -73,6 +73,27 @@ impl TipInScenario {
         s.sync();
         s
     }
+
+    /// The sampler from `t` on, continuing from the filter's `state` there (a sampler's
+    /// [`PedalSampler::state`] at `t`): the closed form is evaluated only until the pedal moves.
+    #[inline]
+    pub fn resume(&self, transition: &PedalTransition, t: f64, state: PedalState) -> PedalSampler {
+        if !state.moving {
+            return self.sampler(transition, t);
+        }
+        let PedalState { y, dy, .. } = state;
+        PedalSampler { t, dt: transition.dt, m: transition.m, y, dy, moving: true, scenario: *self }
+    }
+}
+
+/// The pedal filter's state between control periods, carried by the batch so that a period's
+/// sampler starts from it instead of the closed form's `exp` and `sin_cos`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PedalState {
+    /// `y − 1` and `y'` once the pedal moves (zeros before).
+    pub y: f64,
+    pub dy: f64,
+    pub moving: bool,
 }
 
 /// The exact transition of the pedal filter's state `(y − 1, y')` over `dt` (`e^{A dt}` of the
@@ -92,8 +113,8 @@ impl PedalTransition {
 }
 
 /// The demand at successive grid points, by the filter's exact transition instead of the
-/// closed form (one `exp`/`sin_cos` per period instead of one per sample; agrees with
-/// [`TipInScenario::demand`] to rounding).
+/// closed form (one `exp`/`sin_cos` at the onset, or at the sampler's start if later, instead of
+/// one per sample; agrees with [`TipInScenario::demand`] to rounding).
 #[derive(Clone, Copy, Debug)]
 pub struct PedalSampler {
     t: f64,
@@ -121,6 +142,12 @@ impl PedalSampler {
     pub fn value(&self) -> f64 {
         let s = &self.scenario;
         demand(self.moving, s.t0, s.t1, self.y)
+    }
+
+    /// The filter's state at the current grid point (to resume from, [`TipInScenario::resume`]).
+    #[inline]
+    pub fn state(&self) -> PedalState {
+        PedalState { y: self.y, dy: self.dy, moving: self.moving }
     }
 
     /// Moves to the next grid point.
@@ -186,6 +213,12 @@ impl PedalLanes {
     #[inline(always)]
     pub fn value(&self) -> F {
         demand(self.moving, self.t0, self.t1, self.y)
+    }
+
+    /// Lane `l`'s [`PedalSampler::state`] (waiting lanes keep zeros).
+    #[inline(always)]
+    pub fn state(&self, l: usize) -> PedalState {
+        PedalState { y: self.y.0[l], dy: self.dy.0[l], moving: self.moving.lane(l) }
     }
 
     /// Moves every lane to the next grid point.
@@ -357,6 +390,33 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn resumed_sampler_follows_the_closed_form_over_an_episode() {
+        // The batch carries the filter's state from period to period: 30 s of 10 ms periods, each
+        // a sampler resumed from the last one's state (the closed form only until the onset).
+        let mut rng = Rng::new(3);
+        let mut cases: Vec<TipInScenario> = (0..50).map(|_| TipInScenario::sample(&mut rng)).collect();
+        cases.push(TipInScenario { t0: 10.0, t1: 300.0, onset: 0.5, zeta: 1.0, omega_n: 3.0 });
+        let dt = 5e-4;
+        let mut worst = 0.0f64;
+        for s in cases {
+            let transition = PedalTransition::new(&s, dt);
+            let mut state = PedalState::default();
+            for period in 0..3000 {
+                let t = period as f64 * 0.01;
+                let mut sampler = s.resume(&transition, t, state);
+                for j in 0..20 {
+                    let want = s.demand(t + j as f64 * dt);
+                    worst = worst.max((sampler.value() - want).abs() / (1.0 + want.abs()));
+                    sampler.advance();
+                }
+                state = sampler.state();
+                assert!(state.moving || t + 0.01 <= s.onset, "{s:?} at {t}: the pedal should move");
+            }
+        }
+        assert!(worst < 1e-9, "resumed demand off the closed form by {worst:e}");
     }
 
     #[test]
