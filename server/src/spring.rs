@@ -21,6 +21,12 @@ pub enum Region {
 impl Region {
     /// All regions, indexable by `region as usize`.
     pub const ALL: [Region; 3] = [Region::Lower, Region::Inner, Region::Upper];
+
+    /// The region's code, as [`SpringLaw::region_code`] gives it (`ALL[code]` decodes it).
+    #[inline(always)]
+    pub fn code(self) -> f64 {
+        f64::from(self as u8)
+    }
 }
 
 /// A piecewise-affine, odd-symmetric, continuous spring law.

@@ -22,7 +22,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use serde_json::Value;
 use thiserror::Error;
 
-use crate::compensator::{Compensator, CompensatorConfig, CompensatorState, side_code};
+use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
 use crate::integrator::{Integrator, PiecewiseExact};
 use crate::lanes::{F, Real, W};
 use crate::model::{Driveline, ModelKind, NX, Outputs, State, idx};
@@ -947,7 +947,7 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
             for v in 0..NX {
                 (xn[v].0[l], xl[v].0[l]) = (m.model[v], m.twin[v]);
             }
-            (side.0[l], te_now.0[l]) = (side_code(m.side), p.te_now);
+            (side.0[l], te_now.0[l]) = (m.side.code(), p.te_now);
         }
         (applied.0[l], te0.0[l], w_rigid.0[l]) = (p.applied, p.te0, insts[lane(l)].w_rigid);
         (e_prev.0[l], j_prev.0[l]) = (p.e_prev, p.j_prev);

@@ -486,6 +486,22 @@ fn a_bad_snapshot_is_an_error_and_changes_nothing() {
     longer.splice(good.len() - 8..good.len() - 8, [0u8; 3]);
     snapshot::reseal(&mut longer);
     assert!(snapshot_error(env.restore(&longer)).contains("after the last instance"));
+    // The last instance's pedal filter state closes the record: y, dy (f64), moving (u8).
+    let pedal = good.len() - 8 - 17;
+    let pedal_state = |y: f64, dy: f64, moving: u8| {
+        let mut s = good.clone();
+        s[pedal..pedal + 8].copy_from_slice(&y.to_bits().to_le_bytes());
+        s[pedal + 8..pedal + 16].copy_from_slice(&dy.to_bits().to_le_bytes());
+        s[pedal + 16] = moving;
+        snapshot::reseal(&mut s);
+        s
+    };
+    let mut moving = BatchEnv::new("TipInRobust-v0", 4, Some(3), &opts, Some(1)).unwrap();
+    moving.restore(&pedal_state(-0.5, 3.0, 1)).expect("a moving pedal's state restores");
+    assert!(snapshot_error(env.restore(&pedal_state(2.5, 0.0, 1))).contains("no step response"));
+    assert!(snapshot_error(env.restore(&pedal_state(0.5, f64::INFINITY, 1))).contains("pedal rate is inf"));
+    assert!(snapshot_error(env.restore(&pedal_state(0.25, 0.0, 0))).contains("no step response"));
+    assert!(snapshot_error(env.restore(&pedal_state(0.0, 0.0, 2))).contains("pedal moving: flag 2"));
     assert_eq!(env.snapshot(), before, "failed restores leave the batch as it was");
     env.restore(&good).unwrap();
     assert_eq!(env.snapshot(), good);

@@ -142,7 +142,7 @@ impl Compensator {
     /// The inverse's torque before the limits [N·m].
     #[inline]
     pub fn demand(&self, s: &CompensatorState, u: f64) -> f64 {
-        self.demand_of(&s.model.data.0[0], &s.twin.data.0[0], side_code(s.side), u)
+        self.demand_of(&s.model.data.0[0], &s.twin.data.0[0], s.side.code(), u)
     }
 
     /// [`Compensator::demand`] of one memory or of a lane vector of them: the model's and the
@@ -183,7 +183,7 @@ impl Compensator {
     pub fn advance(&self, s: &mut CompensatorState, dt: f64, u: f64, te: f64) {
         self.nonlinear.advance(&mut s.model, dt, te);
         self.linear.advance(&mut s.twin, dt, self.command(u));
-        s.side = Region::ALL[self.side_after(s.twin[idx::BACKLASH_TWIST], side_code(s.side)) as usize];
+        s.side = Region::ALL[self.side_after(s.twin[idx::BACKLASH_TWIST], s.side.code()) as usize];
     }
 
     /// [`Compensator::advance`] of [`crate::lanes::W`] memories by one substep ([`Compensator::substep`]).
@@ -214,10 +214,4 @@ impl Compensator {
     pub fn substep(&self) -> f64 {
         self.nonlinear.max_substep()
     }
-}
-
-/// A region's code, as [`crate::spring::SpringLaw::region_code`] gives it.
-#[inline(always)]
-pub fn side_code(r: Region) -> f64 {
-    r as usize as f64
 }

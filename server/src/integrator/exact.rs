@@ -762,15 +762,16 @@ impl PiecewiseExact {
     #[inline(never)]
     fn substep_lanes_slow(&self, x0: &[F; NX], x: &mut [F; NX], te: F, slow: M) {
         for l in slow.lanes() {
+            // A non-finite lane keeps its start, as `substep_own` leaves it.
             let mut xl = State::from_fn(|v, _| x0[v].0[l]);
-            let mode = self.model.mode_of(&xl);
-            if !xl.iter().all(|v| v.is_finite()) {
-                // As `substep_own` leaves it.
-            } else if self.table[mode.index()].is_some() {
-                let first = State::from_fn(|v, _| x[v].0[l]);
-                self.substep_from(&mut xl, mode, first, self.h, te.0[l]);
-            } else {
-                self.substep_own(&mut xl, te.0[l]);
+            if xl.iter().all(|v| v.is_finite()) {
+                let mode = self.model.mode_of(&xl);
+                if self.table[mode.index()].is_some() {
+                    let first = State::from_fn(|v, _| x[v].0[l]);
+                    self.substep_from(&mut xl, mode, first, self.h, te.0[l]);
+                } else {
+                    self.substep_own(&mut xl, te.0[l]);
+                }
             }
             for (v, lanes) in x.iter_mut().enumerate() {
                 lanes.0[l] = xl[v];
