@@ -1,5 +1,6 @@
 """Faults and security against real `driveline serve` processes: TLS, deadlines, a client killed
-mid-stream, SIGTERM draining an in-flight call, and server memory returning to its baseline."""
+mid-stream, SIGTERM draining an in-flight call and ending idle step streams, and server memory
+returning to its baseline."""
 
 from __future__ import annotations
 
@@ -159,7 +160,8 @@ def test_a_client_killed_mid_stream_leaves_nothing_after_the_idle_timeout(make_s
 
 def test_sigterm_drains_an_in_flight_call(make_server) -> None:
     server = make_server()
-    n = 20_000
+    # A step of about a second on a fast machine: the signal lands well inside it.
+    n = 200_000
     batch_id = _slow_batch(server.stub, n)
     result: dict = {}
 
@@ -178,9 +180,27 @@ def test_sigterm_drains_an_in_flight_call(make_server) -> None:
     took = time.perf_counter() - t0
     assert "error" not in result, result.get("error")
     assert len(result["response"].rewards) == n, "the in-flight step completed"
-    assert took > 0.3, f"the step ({took:.2f} s) was still running at SIGTERM"
+    assert took > 0.45, f"the step ({took:.2f} s) was still running at SIGTERM"
     assert server.proc.wait(timeout=30) == 0, "clean exit after draining"
     print(f"SIGTERM at 0.3 s into a {took:.2f} s step of {n} instances: completed, exit 0")
+
+
+def test_sigterm_ends_an_idle_step_stream(make_server) -> None:
+    # A client that keeps its StepStream open between steps (as every gRPC env does) must not
+    # hold up a graceful shutdown: the stream ends between steps and the client hears it.
+    server = make_server()
+    env = DrivelineVectorEnv("TipIn-v0", 2, backend=f"grpc://{server.address}")
+    env.reset(seed=0)
+    env.step(np.zeros((2, 1), np.float32))
+    time.sleep(0.1)
+    t0 = time.perf_counter()
+    server.proc.send_signal(signal.SIGTERM)
+    assert server.proc.wait(timeout=10) == 0, "clean exit"
+    took = time.perf_counter() - t0
+    assert took < 2.0, f"shutdown waited {took:.2f} s for an idle stream"
+    with pytest.raises(ConnectionError, match="UNAVAILABLE"):
+        env.step(np.zeros((2, 1), np.float32))
+    print(f"SIGTERM with an idle step stream open: exit 0 after {took * 1e3:.0f} ms")
 
 
 def test_server_memory_returns_to_its_baseline(make_server) -> None:

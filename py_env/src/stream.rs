@@ -7,7 +7,8 @@
 //! and the decoded vectors become NumPy arrays without a copy. The control calls (create, reset,
 //! snapshots, close) stay on grpcio in `remote.py`: they are not on the hot path.
 
-use std::sync::{Mutex, PoisonError};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use driveline::batch::INFO_LEN;
@@ -44,14 +45,14 @@ pub struct PyStepStream {
     num_envs: usize,
     obs_dim: usize,
     /// The process that connected: threads do not survive a fork, so a forked child's copy must
-    /// neither step nor wait for the runtime's worker when it is dropped.
+    /// neither step nor wait for the connection's keeper thread when it is dropped.
     pid: u32,
 }
 
 impl Drop for PyStepStream {
     fn drop(&mut self) {
         if std::process::id() != self.pid {
-            // In a forked child: the runtime's worker thread does not exist here, and joining it
+            // In a forked child: the keeper thread does not exist here, and joining it
             // would hang. Leave the parent's copy alone.
             if let Some(native) = self.inner.get_mut().unwrap_or_else(PoisonError::into_inner).take() {
                 std::mem::forget(native);
@@ -61,11 +62,14 @@ impl Drop for PyStepStream {
 }
 
 struct Native {
-    /// One worker thread keeps the connection alive between steps (it answers the server's
-    /// pings and its GOAWAY at shutdown); a step's own future runs on the caller's thread. A
-    /// current-thread runtime saves about 10 µs a round trip but leaves the connection deaf
-    /// between steps, which blocks a server's graceful shutdown.
-    rt: Runtime,
+    /// Declared first, so it stops before the runtime goes.
+    _keeper: Keeper,
+    /// A current-thread runtime: a step's exchange runs all on the caller's thread, which sends
+    /// the request and reads the response itself. A worker thread doing the I/O instead costs
+    /// two thread wake-ups per step (each 20–50 µs on a 2-core VM, where a woken thread's core
+    /// is often halted): measured, 15–25 % of `StepStream` throughput at N = 1024 and 20–40 µs
+    /// of the round trip at N = 1. Between steps the [`Keeper`] drives the connection.
+    rt: Arc<Runtime>,
     client: DrivelineEnvClient<Channel>,
     batch_id: String,
     token: Option<MetadataValue<Ascii>>,
@@ -76,9 +80,50 @@ struct Native {
     open: Option<(mpsc::Sender<pb::StepStreamRequest>, Streaming<pb::StepStreamResponse>)>,
 }
 
+/// Interval at which [`Keeper`] lets the connection catch up between steps.
+const KEEP_EVERY: Duration = Duration::from_millis(20);
+
+/// Lets the idle connection answer the server: its pings and the GOAWAY of a graceful shutdown
+/// (which waits for the client's answer). Every [`KEEP_EVERY`] it enters the runtime for a few
+/// scheduler ticks; during a step the caller's thread holds the runtime, and the keeper's ticks
+/// return at once.
+struct Keeper {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Keeper {
+    fn start(rt: Arc<Runtime>) -> std::io::Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let stopped = stop.clone();
+        let thread = std::thread::Builder::new().name("driveline-grpc-keeper".into()).spawn(move || {
+            while !stopped.load(Ordering::Acquire) {
+                std::thread::park_timeout(KEEP_EVERY);
+                rt.block_on(async {
+                    // Each yield lets the runtime poll the socket and run the connection's task.
+                    for _ in 0..4 {
+                        tokio::task::yield_now().await;
+                    }
+                });
+            }
+        })?;
+        Ok(Self { stop, thread: Some(thread) })
+    }
+}
+
+impl Drop for Keeper {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            t.thread().unpark();
+            let _ = t.join();
+        }
+    }
+}
+
 impl Native {
     fn exchange(&mut self, actions: Vec<f32>) -> Result<pb::StepResponse, Status> {
-        let Native { rt, client, batch_id, token, timeout, open } = self;
+        let Native { rt, client, batch_id, token, timeout, open, .. } = self;
         let n = actions.len();
         let request = pb::StepStreamRequest {
             // Raw tensors both ways: one copy per tensor instead of one protobuf field per value.
@@ -216,14 +261,22 @@ impl PyStepStream {
             };
             endpoint = endpoint.tls_config(config).map_err(unavailable)?;
         }
-        let rt =
-            tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(unavailable)?;
+        let rt = Arc::new(tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(unavailable)?);
         let channel = py.detach(|| rt.block_on(endpoint.connect())).map_err(|e| unavailable(chain(&e)))?;
         // The limits of the grpcio channel in `remote.py`.
         let client = DrivelineEnvClient::new(channel)
             .max_decoding_message_size(MAX_MESSAGE)
             .max_encoding_message_size(MAX_MESSAGE);
-        let native = Native { rt, client, batch_id, token, timeout: Duration::from_secs_f64(timeout), open: None };
+        let keeper = Keeper::start(rt.clone()).map_err(unavailable)?;
+        let native = Native {
+            _keeper: keeper,
+            rt,
+            client,
+            batch_id,
+            token,
+            timeout: Duration::from_secs_f64(timeout),
+            open: None,
+        };
         Ok(Self { inner: Mutex::new(Some(native)), num_envs, obs_dim, pid: std::process::id() })
     }
 

@@ -1,9 +1,10 @@
 //! The gRPC service `driveline.v1.DrivelineEnv`: thin handlers over the batch engine.
 //!
 //! Each handler validates, converts (`convert`), calls the library and converts back; errors map
-//! to status codes in `status`. Batches live in the `registry`; stepping runs on the blocking
-//! pool (and the physics on the shared rayon pool), never on the async runtime's threads, so a
-//! large batch does not stall other clients.
+//! to status codes in `status`. Batches live in the `registry`. Stepping a large batch runs on
+//! the blocking pool (and the physics on the shared rayon pool), not on the async runtime's
+//! threads, so it does not stall other clients; a small one steps on the async worker, which
+//! saves two thread wake-ups per step.
 
 mod convert;
 mod registry;
@@ -31,15 +32,24 @@ use crate::tensor::{f32_tensor, f32_values, f64_tensor};
 #[derive(Clone)]
 pub struct DrivelineService {
     registry: Arc<Registry>,
+    /// Set once the server shuts down: open step streams end between steps, so a graceful
+    /// shutdown does not wait for clients that keep a stream open.
+    stopping: Arc<tokio::sync::watch::Sender<bool>>,
 }
 
 impl DrivelineService {
     pub fn new(registry: Arc<Registry>) -> Self {
-        Self { registry }
+        Self { registry, stopping: Arc::new(tokio::sync::watch::Sender::new(false)) }
     }
 
     pub fn registry(&self) -> &Arc<Registry> {
         &self.registry
+    }
+
+    /// Ends every open `StepStream` (after its step in progress) with `UNAVAILABLE`, and the
+    /// streams opened after it at once.
+    pub fn stop_streams(&self) {
+        self.stopping.send_replace(true);
     }
 }
 
@@ -48,9 +58,12 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, Status> + Sen
     tokio::task::spawn_blocking(f).await.map_err(|e| Status::internal(format!("worker failed: {e}")))?
 }
 
-/// Batches up to this size are stepped on the async worker itself: their step takes tens of µs,
-/// less than handing it to the blocking pool and back (two thread wake-ups).
-const INLINE_STEP_ENVS: usize = 64;
+/// Batches up to this size are stepped on the async worker itself. Their step takes at most
+/// about half a millisecond; handing it to the blocking pool and back costs two thread wake-ups,
+/// 20–50 µs each on a 2-core VM (measured: inline steps gave `StepStream` at N = 1024 about
+/// 15 % more throughput). Meanwhile the runtime's other workers take this one's queued tasks.
+/// Larger batches go to the blocking pool, so that they do not hold up other clients.
+const INLINE_STEP_ENVS: usize = 2048;
 
 /// One step of a batch, on the blocking pool unless the batch is small.
 async fn step_on_worker(registry: Arc<Registry>, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
@@ -144,24 +157,30 @@ impl DrivelineEnv for DrivelineService {
         &self,
         req: Request<Streaming<pb::StepStreamRequest>>,
     ) -> Result<Response<Self::StepStreamStream>, Status> {
-        let mut inbound = req.into_inner();
-        let registry = self.registry.clone();
-        let out = async_stream(move |tx| async move {
-            while let Some(msg) = inbound.next().await {
-                let result = match msg {
-                    Ok(m) => match m.step {
-                        Some(step) => step_on_worker(registry.clone(), step).await,
-                        None => Err(Status::invalid_argument("step: missing")),
-                    },
-                    Err(status) => Err(status),
-                };
-                let failed = result.is_err();
-                if tx.send(result.map(|s| pb::StepStreamResponse { step: Some(s) })).await.is_err() || failed {
-                    break;
-                }
-            }
+        // The response stream itself reads the requests and steps: no task or channel between
+        // the connection and the step (each hop is a wake-up). It ends after an error, when the
+        // client ends its requests, or, between steps, when the server shuts down.
+        let state = (req.into_inner(), self.registry.clone(), self.stopping.subscribe());
+        let out = futures_util::stream::unfold(Some(state), |state| async move {
+            let (mut inbound, registry, mut stopping) = state?;
+            let next = tokio::select! {
+                biased;
+                () = async { drop(stopping.wait_for(|&s| s).await) } => None,
+                msg = inbound.next() => Some(msg),
+            };
+            let result = match next {
+                None => Err(Status::unavailable("driveline server shutting down: step stream ended")),
+                Some(None) => return None,
+                Some(Some(Err(status))) => Err(status),
+                Some(Some(Ok(m))) => match m.step {
+                    Some(step) => step_on_worker(registry.clone(), step).await,
+                    None => Err(Status::invalid_argument("step: missing")),
+                },
+            };
+            let more = result.is_ok().then_some((inbound, registry, stopping));
+            Some((result.map(|s| pb::StepStreamResponse { step: Some(s) }), more))
         });
-        Ok(Response::new(out))
+        Ok(Response::new(Box::pin(out)))
     }
 
     type SaveBatchStream = Pin<Box<dyn Stream<Item = Result<pb::SaveBatchResponse, Status>> + Send>>;
@@ -275,15 +294,4 @@ impl DrivelineEnv for DrivelineService {
             data: Some(f64_tensor(data, rows, cols.len(), false)),
         }))
     }
-}
-
-/// A response stream fed by a task through a bounded channel.
-fn async_stream<F, Fut>(f: F) -> StepStreamOut
-where
-    F: FnOnce(tokio::sync::mpsc::Sender<Result<pb::StepStreamResponse, Status>>) -> Fut,
-    Fut: std::future::Future<Output = ()> + Send + 'static,
-{
-    let (tx, rx) = tokio::sync::mpsc::channel(4);
-    tokio::spawn(f(tx));
-    Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))
 }

@@ -80,6 +80,13 @@ pub async fn serve_on(
         Registry::new(opts.max_envs, opts.idle_timeout, opts.threads).with_max_message_bytes(opts.max_message_bytes),
     );
     let service = DrivelineService::new(registry.clone());
+    let shutdown = {
+        let service = service.clone();
+        async move {
+            shutdown.await;
+            service.stop_streams();
+        }
+    };
 
     let (health_reporter, health) = tonic_health::server::health_reporter();
     health_reporter.set_serving::<DrivelineEnvServer<DrivelineService>>().await;
