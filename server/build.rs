@@ -15,5 +15,11 @@ fn grpc() {
     let fds = protox::compile([&file], [&root]).expect("compile driveline.proto");
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR").expect("OUT_DIR"));
     std::fs::write(out.join("driveline_descriptor.bin"), fds.encode_to_vec()).expect("write descriptor set");
-    tonic_prost_build::configure().compile_fds(fds).expect("generate gRPC code");
+    // Raw tensor bytes as `Bytes`: decoding slices the received buffer instead of copying it,
+    // and encoding reads the values' own memory.
+    tonic_prost_build::configure()
+        .bytes(".driveline.v1.Tensor.raw")
+        .bytes(".driveline.v1.DoubleTensor.raw")
+        .compile_fds(fds)
+        .expect("generate gRPC code");
 }

@@ -1,7 +1,10 @@
 //! The two wire forms of the proto's tensors: one field per value (`data`) or the values'
-//! little-endian bytes (`raw`, as Triton's raw contents). Encoding and decoding `raw` is one copy;
-//! packed `data` costs prost a few ns per value, most of a 1024-instance step's gRPC overhead.
-//! Server and the Python package's native client both use these, so the forms agree.
+//! little-endian bytes (`raw`, as Triton's raw contents). Encoding `raw` lends prost the values'
+//! own memory, and decoding it is one copy (prost slices the received buffer); packed `data`
+//! costs prost a few ns per value, most of a 1024-instance step's gRPC overhead. Server and the
+//! Python package's native client both use these, so the forms agree.
+
+use prost::bytes::Bytes;
 
 use crate::proto as pb;
 
@@ -28,17 +31,36 @@ pub fn f64_values(t: pb::DoubleTensor) -> Result<Vec<f64>, String> {
     decode(t.data, &t.raw, f64::from_le_bytes)
 }
 
-/// The `(data, raw)` fields of `values`: one of them filled, as `raw` asks.
-fn encode<T: Copy, const W: usize>(values: Vec<T>, raw: bool, f: fn(T) -> [u8; W]) -> (Vec<T>, Vec<u8>) {
-    if !raw {
-        return (values, Vec::new());
+/// Floats whose in-memory bytes are their little-endian wire form.
+trait LeFloat: Copy + Send + 'static {}
+impl LeFloat for f32 {}
+impl LeFloat for f64 {}
+
+/// A vector of floats lent to [`Bytes::from_owner`] as its bytes (little-endian hosts only).
+struct LeBytes<T>(Vec<T>);
+
+impl<T: LeFloat> AsRef<[u8]> for LeBytes<T> {
+    fn as_ref(&self) -> &[u8] {
+        // SAFETY: f32 and f64 have no padding and every byte pattern is a valid u8; the slice
+        // covers exactly the vector's initialised elements and lives as long as `self`.
+        unsafe { std::slice::from_raw_parts(self.0.as_ptr().cast::<u8>(), std::mem::size_of_val(self.0.as_slice())) }
     }
-    // Into a sized buffer chunk by chunk: the compiler makes this a plain copy on little-endian hosts.
+}
+
+/// The `(data, raw)` fields of `values`: one of them filled, as `raw` asks.
+fn encode<T: LeFloat, const W: usize>(values: Vec<T>, raw: bool, f: fn(T) -> [u8; W]) -> (Vec<T>, Bytes) {
+    if !raw {
+        return (values, Bytes::new());
+    }
+    if cfg!(target_endian = "little") {
+        // The values' own memory is their wire form: no copy until prost writes the message.
+        return (Vec::new(), Bytes::from_owner(LeBytes(values)));
+    }
     let mut out = vec![0u8; values.len() * W];
     for (c, &v) in out.chunks_exact_mut(W).zip(&values) {
         c.copy_from_slice(&f(v));
     }
-    (Vec::new(), out)
+    (Vec::new(), Bytes::from(out))
 }
 
 /// The values of the `(data, raw)` fields, whichever is set.
@@ -80,9 +102,9 @@ mod tests {
 
     #[test]
     fn malformed_tensors_are_errors() {
-        let both = pb::Tensor { shape: vec![1], data: vec![1.0], raw: vec![0; 4] };
+        let both = pb::Tensor { shape: vec![1], data: vec![1.0], raw: vec![0; 4].into() };
         assert!(f32_values(both).unwrap_err().contains("both"));
-        let ragged = pb::DoubleTensor { shape: vec![1], data: vec![], raw: vec![0; 12] };
+        let ragged = pb::DoubleTensor { shape: vec![1], data: vec![], raw: vec![0; 12].into() };
         assert!(f64_values(ragged).unwrap_err().contains("12 bytes"));
         assert_eq!(f32_values(pb::Tensor::default()).unwrap(), Vec::<f32>::new());
     }

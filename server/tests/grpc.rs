@@ -185,7 +185,7 @@ async fn errors_map_to_status_codes_and_spare_other_batches() {
     // Raw actions: both forms at once, bytes that are not whole values, a wrong count, NaN.
     let raw = |data: Vec<f32>, raw: Vec<u8>| pb::StepRequest {
         batch_id: good.clone(),
-        actions: Some(pb::Tensor { shape: vec![4, 1], data, raw }),
+        actions: Some(pb::Tensor { shape: vec![4, 1], data, raw: raw.into() }),
         ..Default::default()
     };
     for (req, needle) in [
