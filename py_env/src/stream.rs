@@ -7,13 +7,12 @@
 //! and the decoded vectors become NumPy arrays without a copy. The control calls (create, reset,
 //! snapshots, close) stay on grpcio in `remote.py`: they are not on the hot path.
 
-use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::task::Poll;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use driveline::batch::INFO_LEN;
+use driveline::client::RoundTrips;
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
 use driveline::tensor::{f32_tensor, f32_values, f64_values};
@@ -80,8 +79,8 @@ struct Native {
     /// The open stream: requests in, responses out. The server ends a stream on an error; the
     /// next step then opens a new one.
     open: Option<(mpsc::Sender<pb::StepStreamRequest>, Streaming<pb::StepStreamResponse>)>,
-    /// The last step's round trip (whether the next one spins, see [`SPIN`]).
-    last_round_trip: Duration,
+    /// Short round trips are awaited polling the socket, not asleep (see [`RoundTrips`]).
+    round_trips: RoundTrips,
 }
 
 /// Interval at which [`Keeper`] lets the connection catch up between steps.
@@ -125,39 +124,9 @@ impl Drop for Keeper {
     }
 }
 
-/// Round trips expected within this (the last one was) are awaited polling the socket instead
-/// of sleeping: a sleeping thread's wake-up when the response lands costs 20–50 µs on a 2-core
-/// VM, as much as a small batch's whole round trip. Longer ones (large batches, whose step needs
-/// both cores) sleep at once, so the spin never takes a core from the server's step.
-const SPIN: Duration = Duration::from_micros(150);
-
-/// Polls `fut` for up to `spin`, letting the runtime poll its sockets in between (a yield makes
-/// the current-thread runtime poll them without blocking), then waits for it asleep.
-async fn spin_then_wait<F: Future>(fut: F, spin: Duration) -> F::Output {
-    let mut fut = std::pin::pin!(fut);
-    let until = Instant::now() + spin;
-    loop {
-        if let Poll::Ready(out) = std::future::poll_fn(|cx| Poll::Ready(fut.as_mut().poll(cx))).await {
-            return out;
-        }
-        if Instant::now() >= until {
-            return fut.await;
-        }
-        tokio::task::yield_now().await;
-    }
-}
-
 impl Native {
     fn exchange(&mut self, actions: Vec<f32>) -> Result<pb::StepResponse, Status> {
-        let spin = if self.last_round_trip <= SPIN { SPIN } else { Duration::ZERO };
-        let start = Instant::now();
-        let result = self.round_trip(actions, spin);
-        self.last_round_trip = start.elapsed();
-        result
-    }
-
-    fn round_trip(&mut self, actions: Vec<f32>, spin: Duration) -> Result<pb::StepResponse, Status> {
-        let Native { rt, client, batch_id, token, timeout, open, .. } = self;
+        let Native { rt, client, batch_id, token, timeout, open, round_trips, .. } = self;
         let n = actions.len();
         let request = pb::StepStreamRequest {
             // Raw tensors both ways: one copy per tensor instead of one protobuf field per value.
@@ -185,7 +154,7 @@ impl Native {
                     _ => Err(Status::unavailable("driveline server closed the step stream")),
                 }
             };
-            spin_then_wait(tokio::time::timeout(*timeout, round_trip), spin).await.unwrap_or_else(|_| {
+            round_trips.wait(tokio::time::timeout(*timeout, round_trip)).await.unwrap_or_else(|_| {
                 Err(Status::deadline_exceeded(format!("no step response within {:.1} s", timeout.as_secs_f64())))
             })
         });
@@ -310,7 +279,7 @@ impl PyStepStream {
             token,
             timeout: Duration::from_secs_f64(timeout),
             open: None,
-            last_round_trip: Duration::ZERO,
+            round_trips: RoundTrips::new(),
         };
         Ok(Self { inner: Mutex::new(Some(native)), num_envs, obs_dim, pid: std::process::id() })
     }

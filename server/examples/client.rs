@@ -8,6 +8,7 @@
 //! cargo run --release -p driveline --example client -- http://127.0.0.1:50051 TipIn-v0 64
 //! ```
 
+use driveline::client::RoundTrips;
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
 
@@ -39,6 +40,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         .data;
     let mut total = 0.0;
     let mut rtt = Vec::with_capacity(spec.episode_steps as usize);
+    let mut trips = RoundTrips::new();
     for _ in 0..spec.episode_steps {
         // Pass-through: command the driver's demand, as an action in [-1, 1].
         let actions: Vec<f32> = obs
@@ -49,14 +51,13 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
             })
             .collect();
         let start = std::time::Instant::now();
-        let step = client
-            .step(pb::StepRequest {
-                batch_id: created.batch_id.clone(),
-                actions: Some(pb::Tensor { shape: vec![n, 1], data: actions, ..Default::default() }),
-                ..Default::default()
-            })
-            .await?
-            .into_inner();
+        let request = pb::StepRequest {
+            batch_id: created.batch_id.clone(),
+            actions: Some(pb::Tensor { shape: vec![n, 1], data: actions, ..Default::default() }),
+            ..Default::default()
+        };
+        // Short round trips are awaited polling the socket rather than asleep.
+        let step = trips.wait(client.step(request)).await?.into_inner();
         rtt.push(start.elapsed().as_secs_f64());
         total += step.rewards.iter().sum::<f64>();
         obs = step.observations.ok_or("no observations")?.data;

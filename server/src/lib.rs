@@ -8,6 +8,8 @@
 
 pub mod batch;
 pub mod cases;
+#[cfg(feature = "grpc")]
+pub mod client;
 pub mod compensator;
 mod cpu;
 pub mod error;
