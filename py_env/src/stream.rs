@@ -100,8 +100,11 @@ impl Keeper {
         let stop = Arc::new(AtomicBool::new(false));
         let stopped = stop.clone();
         let thread = std::thread::Builder::new().name("driveline-grpc-keeper".into()).spawn(move || {
-            while !stopped.load(Ordering::Acquire) {
+            loop {
                 std::thread::park_timeout(KEEP_EVERY);
+                if stopped.load(Ordering::Acquire) {
+                    break;
+                }
                 rt.block_on(async {
                     // Each yield lets the runtime poll the socket and run the connection's task.
                     for _ in 0..4 {

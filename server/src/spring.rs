@@ -22,10 +22,16 @@ impl Region {
     /// All regions, indexable by `region as usize`.
     pub const ALL: [Region; 3] = [Region::Lower, Region::Inner, Region::Upper];
 
-    /// The region's code, as [`SpringLaw::region_code`] gives it (`ALL[code]` decodes it).
+    /// The region's code, as [`SpringLaw::region_code`] gives it ([`Region::of_code`] decodes it).
     #[inline(always)]
     pub fn code(self) -> f64 {
         f64::from(self as u8)
+    }
+
+    /// The region of a [`Region::code`] (0, 1 or 2).
+    #[inline(always)]
+    pub fn of_code(code: f64) -> Region {
+        Region::ALL[code as usize]
     }
 }
 

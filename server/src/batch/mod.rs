@@ -1001,7 +1001,7 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
             let m = &mut insts[l].comp;
             m.model = State::from_fn(|v, _| xn[v].0[l]);
             m.twin = State::from_fn(|v, _| xl[v].0[l]);
-            m.side = crate::spring::Region::ALL[side.0[l] as usize];
+            m.side = crate::spring::Region::of_code(side.0[l]);
             p.te_now = te_now.0[l];
         }
     }

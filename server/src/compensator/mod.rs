@@ -183,7 +183,7 @@ impl Compensator {
     pub fn advance(&self, s: &mut CompensatorState, dt: f64, u: f64, te: f64) {
         self.nonlinear.advance(&mut s.model, dt, te);
         self.linear.advance(&mut s.twin, dt, self.command(u));
-        s.side = Region::ALL[self.side_after(s.twin[idx::BACKLASH_TWIST], s.side.code()) as usize];
+        s.side = Region::of_code(self.side_after(s.twin[idx::BACKLASH_TWIST], s.side.code()));
     }
 
     /// [`Compensator::advance`] of [`crate::lanes::W`] memories by one substep ([`Compensator::substep`]).

@@ -66,7 +66,7 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, Status> + Sen
 const INLINE_STEP_ENVS: usize = 2048;
 
 /// One step of a batch, on the blocking pool unless the batch is small.
-async fn step_on_worker(registry: Arc<Registry>, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
+async fn step_on_worker(registry: &Registry, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
     let entry = registry.get(&req.batch_id)?;
     if entry.num_envs <= INLINE_STEP_ENVS {
         step_batch(&entry, req)
@@ -148,7 +148,7 @@ impl DrivelineEnv for DrivelineService {
     }
 
     async fn step(&self, req: Request<pb::StepRequest>) -> Result<Response<pb::StepResponse>, Status> {
-        Ok(Response::new(step_on_worker(self.registry.clone(), req.into_inner()).await?))
+        Ok(Response::new(step_on_worker(&self.registry, req.into_inner()).await?))
     }
 
     type StepStreamStream = StepStreamOut;
@@ -173,7 +173,7 @@ impl DrivelineEnv for DrivelineService {
                 Some(None) => return None,
                 Some(Some(Err(status))) => Err(status),
                 Some(Some(Ok(m))) => match m.step {
-                    Some(step) => step_on_worker(registry.clone(), step).await,
+                    Some(step) => step_on_worker(&registry, step).await,
                     None => Err(Status::invalid_argument("step: missing")),
                 },
             };
