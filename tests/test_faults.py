@@ -63,12 +63,31 @@ def test_bad_tls_files_stop_the_server_at_start(driveline_bin: Path, tmp_path: P
         assert message in done.stderr, done.stderr
 
 
+# A 0.5 s control period at the smallest substep, 10 µs: 50 000 integration substeps per step, a
+# slow step for its size (so the messages stay small).
+_SLOW = {"control_period": 0.5, "substep": 1e-5}
+
+
 def _slow_batch(stub: pb_grpc.DrivelineEnvStub, n: int) -> str:
-    # A 10 µs substep: 1000 integration substeps per control period, a slow step for its size.
-    cfg = pb.BatchConfig(substep=1e-5)
+    cfg = pb.BatchConfig(**_SLOW)
     batch_id = stub.CreateBatch(pb.CreateBatchRequest(task="TipIn-v0", num_envs=n, seed=1, config=cfg)).batch_id
     stub.Reset(pb.ResetRequest(batch_id=batch_id))
     return batch_id
+
+
+def _instances_for(stub: pb_grpc.DrivelineEnvStub, seconds: float) -> int:
+    """How many slow instances make one step last at least `seconds` on this machine. The tests
+    below need a step far longer than their deadline or signal delay; a fixed size that took 2 s
+    on one machine took under 0.2 s on a faster one, so the size is measured, not assumed."""
+    n = 100
+    batch_id = _slow_batch(stub, n)
+    stub.Step(_step(batch_id, n), timeout=60)  # first touch: page faults, thread start
+    t = time.perf_counter()
+    stub.Step(_step(batch_id, n), timeout=60)
+    took = time.perf_counter() - t
+    stub.CloseBatch(pb.CloseBatchRequest(batch_id=batch_id))
+    # x3: this small step may run on one thread where the large one runs on two, plus noise.
+    return min(1 << 20, max(n, int(n * 3 * seconds / took)))
 
 
 def _step(batch_id: str, n: int) -> pb.StepRequest:
@@ -77,7 +96,7 @@ def _step(batch_id: str, n: int) -> pb.StepRequest:
 
 def test_deadlines_are_honoured_and_spare_the_batch(make_server) -> None:
     server = make_server()
-    n = 5_000
+    n = _instances_for(server.stub, 1.0)
     batch_id = _slow_batch(server.stub, n)
     t = time.perf_counter()
     with pytest.raises(grpc.RpcError) as e:
@@ -107,8 +126,8 @@ def test_the_native_stream_honours_its_timeout_and_spares_the_batch(make_server)
     from driveline_env.remote import RemoteBatch
 
     server = make_server()
-    n = 40_000  # a step of about 2 s (see above)
-    remote = RemoteBatch(server.address, "TipIn-v0", n, {"substep": 1e-5}, seed=1, timeout=0.2)
+    n = _instances_for(server.stub, 2.0)
+    remote = RemoteBatch(server.address, "TipIn-v0", n, _SLOW, seed=1, timeout=0.2)
     server.stub.Reset(pb.ResetRequest(batch_id=remote.batch_id), timeout=60)
     t = time.perf_counter()
     with pytest.raises(ConnectionError, match="DEADLINE_EXCEEDED"):
@@ -160,8 +179,8 @@ def test_a_client_killed_mid_stream_leaves_nothing_after_the_idle_timeout(make_s
 
 def test_sigterm_drains_an_in_flight_call(make_server) -> None:
     server = make_server()
-    # A step of about a second on a fast machine: the signal lands well inside it.
-    n = 200_000
+    # A step of at least 1.5 s: the signal at 0.3 s lands well inside it.
+    n = _instances_for(server.stub, 1.5)
     batch_id = _slow_batch(server.stub, n)
     result: dict = {}
 
