@@ -18,6 +18,7 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use thiserror::Error;
@@ -220,6 +221,8 @@ pub struct BatchEnv {
     last_obs: Vec<f32>,
     pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
+    /// Keeps an own pool's helpers polling between back-to-back steps (`None`: no own pool).
+    warm: Option<Warm>,
     started: bool,
     sub: Substeps,
     /// The inverse-simulation compensator of the nominal plant, if configured.
@@ -294,6 +297,7 @@ impl BatchEnv {
             pedal_state: PedalState::default(),
         };
         let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
+        let own = matches!(threads, Threads::Own(t) if t > 1);
         let (pool, threads) = match threads {
             // The calling thread is one of the `t` (see `run_jobs`).
             Threads::Own(t) if t > 1 => {
@@ -317,6 +321,7 @@ impl BatchEnv {
             state: vec![0.0; blocks * NX * LANES],
             inst,
             last_obs: vec![0.0; n * dim],
+            warm: (own && pool.is_some()).then(Warm::default),
             pool,
             threads,
             started: false,
@@ -449,7 +454,13 @@ impl BatchEnv {
             first = end;
         }
         match (&self.pool, parallel) {
-            (Some(pool), true) => run_jobs(pool, self.threads - 1, jobs, &ctx),
+            (Some(pool), true) => {
+                let warm = self.warm.as_mut().map(|w| w.begin());
+                run_jobs(pool, self.threads - 1, jobs, &ctx);
+                if let (Some(w), Some(keep)) = (self.warm.as_mut(), warm) {
+                    w.end(pool, self.threads - 1, keep);
+                }
+            }
             _ => jobs.iter_mut().for_each(|job| job.run(&ctx)),
         }
         Ok(())
@@ -500,13 +511,75 @@ fn run_jobs(pool: &rayon::ThreadPool, helpers: usize, jobs: Vec<Job<'_>>, ctx: &
         }
     };
     let helpers = helpers.min(jobs.len().saturating_sub(1));
+    let done = AtomicUsize::new(0);
     pool.in_place_scope(|s| {
         for _ in 0..helpers {
-            s.spawn(|_| drain());
+            s.spawn(|_| {
+                drain();
+                done.fetch_add(1, Ordering::Release);
+            });
         }
         drain();
+        // The helpers' last jobs are single blocks, a few µs: wait for them by polling. The
+        // scope's own join blocks, and waking a blocked thread from another core costs 20–50 µs
+        // on a VM, a third of a 1024-instance step. Past `JOIN_SPIN` (a helper that has not woken
+        // yet, a preempted one) the scope's join takes over.
+        let start = Instant::now();
+        while done.load(Ordering::Acquire) < helpers && start.elapsed() < JOIN_SPIN {
+            std::hint::spin_loop();
+        }
     });
 }
+
+/// Keeps the helpers of a batch's own pool polling for up to [`WARM_SPIN`] after a step when the
+/// caller came back quickly last time, so the next step finds them awake. A rayon thread with no
+/// work yields a few dozen times, then sleeps, and waking it from another core costs 20–50 µs on
+/// a VM: about the gap between two steps of a training loop, so without this the helper started
+/// some steps late and the caller did more than its share. A caller that comes back late (a
+/// policy's forward pass in between) gets no polling: the helpers sleep and leave it the cores.
+struct Warm {
+    /// Bumped when a step starts: the pollers of the last step stop.
+    epoch: Arc<AtomicUsize>,
+    last_end: Option<Instant>,
+    /// How long the helpers poll, and the longest gap between steps that earns it.
+    spin: Duration,
+}
+
+impl Default for Warm {
+    fn default() -> Self {
+        Self { epoch: Arc::default(), last_end: None, spin: WARM_SPIN }
+    }
+}
+
+impl Warm {
+    /// Starts a step: releases the pollers; whether to poll after it (the caller's last gap).
+    fn begin(&mut self) -> bool {
+        self.epoch.fetch_add(1, Ordering::Release);
+        self.last_end.is_some_and(|t| t.elapsed() <= self.spin)
+    }
+
+    fn end(&mut self, pool: &rayon::ThreadPool, helpers: usize, keep: bool) {
+        if keep {
+            let now = self.epoch.load(Ordering::Acquire);
+            for _ in 0..helpers {
+                let epoch = Arc::clone(&self.epoch);
+                let (start, spin) = (Instant::now(), self.spin);
+                pool.spawn(move || {
+                    while epoch.load(Ordering::Acquire) == now && start.elapsed() < spin {
+                        std::hint::spin_loop();
+                    }
+                });
+            }
+        }
+        self.last_end = Some(Instant::now());
+    }
+}
+
+/// Longest the helpers poll between steps (see [`Warm`]).
+const WARM_SPIN: Duration = Duration::from_micros(200);
+
+/// Longest the caller polls for the helpers at the end of a step (see [`run_jobs`]).
+const JOIN_SPIN: Duration = Duration::from_micros(100);
 
 fn check_len(what: &'static str, got: Option<usize>, expected: usize) -> Result<(), EnvError> {
     match got {
