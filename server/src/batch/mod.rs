@@ -297,18 +297,21 @@ impl BatchEnv {
             pedal_state: PedalState::default(),
         };
         let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
-        let own = matches!(threads, Threads::Own(t) if t > 1);
-        let (pool, threads) = match threads {
+        // A shared pool's helpers do not poll between steps (`Warm`): one batch must not hold
+        // threads the others need.
+        let (pool, threads, warm) = match threads {
             // The calling thread is one of the `t` (see `run_jobs`).
             Threads::Own(t) if t > 1 => {
-                (rayon::ThreadPoolBuilder::new().num_threads(t - 1).build().ok().map(Arc::new), t)
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(t - 1).build().ok().map(Arc::new);
+                let warm = pool.is_some().then(Warm::default);
+                (pool, t, warm)
             }
             Threads::Shared(pool) if pool.current_num_threads() > 1 => {
                 let t = pool.current_num_threads();
-                (Some(pool), t)
+                (Some(pool), t, None)
             }
             // One thread: the caller alone, no pool.
-            Threads::Own(_) | Threads::Shared(_) => (None, 1),
+            Threads::Own(_) | Threads::Shared(_) => (None, 1, None),
         };
         let blocks = n.div_ceil(LANES);
         let dim = channels.len();
@@ -321,7 +324,7 @@ impl BatchEnv {
             state: vec![0.0; blocks * NX * LANES],
             inst,
             last_obs: vec![0.0; n * dim],
-            warm: (own && pool.is_some()).then(Warm::default),
+            warm,
             pool,
             threads,
             started: false,
@@ -455,9 +458,9 @@ impl BatchEnv {
         }
         match (&self.pool, parallel) {
             (Some(pool), true) => {
-                let warm = self.warm.as_mut().map(|w| w.begin());
+                let keep = self.warm.as_mut().is_some_and(Warm::begin);
                 run_jobs(pool, self.threads - 1, jobs, &ctx);
-                if let (Some(w), Some(keep)) = (self.warm.as_mut(), warm) {
+                if let Some(w) = self.warm.as_mut() {
                     w.end(pool, self.threads - 1, keep);
                 }
             }
@@ -560,10 +563,9 @@ impl Warm {
 
     fn end(&mut self, pool: &rayon::ThreadPool, helpers: usize, keep: bool) {
         if keep {
-            let now = self.epoch.load(Ordering::Acquire);
+            let (now, start, spin) = (self.epoch.load(Ordering::Acquire), Instant::now(), self.spin);
             for _ in 0..helpers {
                 let epoch = Arc::clone(&self.epoch);
-                let (start, spin) = (Instant::now(), self.spin);
                 pool.spawn(move || {
                     while epoch.load(Ordering::Acquire) == now && start.elapsed() < spin {
                         std::hint::spin_loop();
