@@ -101,8 +101,8 @@ def test_rllib_env_runners_each_on_their_own_server(make_server) -> None:
         ray.shutdown()
 
 
-def test_local_start_is_retried_once_when_the_raylet_misses_its_wait(monkeypatch) -> None:
-    # Ray's fixed 30 s wait for its raylet cannot be provoked on purpose: the retry is checked
+def test_local_start_is_retried_once_when_ray_misses_a_startup_wait(monkeypatch) -> None:
+    # Ray's fixed 30 s startup waits cannot be provoked on purpose: the retry is checked
     # against ray.init raising that error once (then anything else is passed on).
     calls = []
     failures = [Exception("The current node timed out during startup. This could happen ..."), None]
@@ -115,6 +115,11 @@ def test_local_start_is_retried_once_when_the_raylet_misses_its_wait(monkeypatch
 
     monkeypatch.setattr(ray, "init", flaky_init)
     monkeypatch.setattr(ray, "shutdown", lambda: calls.append("shutdown"))
+    ray_utils.init(num_cpus=1)
+    assert calls == [{"num_cpus": 1}, "shutdown", {"num_cpus": 1}]
+    # The GCS server's port-file wait is retried the same way (seen in CI).
+    calls.clear()
+    failures[:] = [RuntimeError("Timed out waiting for file /tmp/ray/session_x/gcs_server_port_y"), None]
     ray_utils.init(num_cpus=1)
     assert calls == [{"num_cpus": 1}, "shutdown", {"num_cpus": 1}]
     with pytest.raises(RuntimeError, match="another failure"):

@@ -22,14 +22,19 @@ def _ray() -> Any:
     return ray
 
 
+# What ray.init raises when a local process misses one of its fixed startup waits (30 s for the
+# raylet to register, 30 s for the GCS server's port file), which a loaded 2-core machine can.
+_STARTUP_TIMEOUTS = ("timed out during startup", "Timed out waiting for file")
+
+
 def init(**kwargs: Any) -> None:
-    """``ray.init(**kwargs)``, tried once more if the local node does not come up: Ray waits a
-    fixed 30 s for its raylet to register, which a loaded 2-core machine can miss."""
+    """``ray.init(**kwargs)``, tried once more if the local node does not come up in Ray's fixed
+    startup waits (see ``_STARTUP_TIMEOUTS``)."""
     ray = _ray()
     try:
         ray.init(**kwargs)
     except Exception as e:
-        if "timed out during startup" not in str(e):
+        if not any(m in str(e) for m in _STARTUP_TIMEOUTS):
             raise
         ray.shutdown()
         ray.init(**kwargs)
