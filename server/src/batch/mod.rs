@@ -10,8 +10,9 @@
 //!
 //! Plant state is stored structure-of-arrays in blocks of [`LANES`] instances (for each block, each
 //! state variable's lanes are contiguous). TipIn periods of the nominal plant (with or without the
-//! compensator) run [`W`] instances at a time as lane vectors ([`step_lanes`]); the rest, and
-//! groups of fewer than [`MIN_LANES`] instances, one at a time. Both give the same bits (the
+//! compensator) run [`W`] instances at a time as lane vectors ([`step_lanes`]), grouped by the
+//! spring mode they start the period in (a vector pays one propagator pass per mode among its
+//! lanes); the rest, and groups of fewer than [`MIN_LANES`] instances, one at a time. Both give the same bits (the
 //! kernels are generic over one instance and a lane vector, see [`crate::lanes`]). Every instance owns its RNG (seeded from the batch seed
 //! plus its index, as Gymnasium seeds sub-environments), its scenario and clocks, so results are
 //! bit-identical for any thread count and any split. Stepping allocates nothing per instance.
@@ -26,7 +27,7 @@ use thiserror::Error;
 use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
 use crate::integrator::{Integrator, PiecewiseExact};
 use crate::lanes::{F, Real, W};
-use crate::model::{Driveline, ModelKind, NX, Outputs, State, idx};
+use crate::model::{Driveline, Mode, ModelKind, NX, Outputs, State, idx};
 use crate::rigid::{RigidDriveline, RigidStep};
 use crate::rng::Rng;
 use crate::steady::steady_state;
@@ -46,6 +47,9 @@ pub const MAX_ENVS: usize = 1 << 24;
 const MIN_LANES: usize = 3;
 /// Batches smaller than this run on the calling thread (no thread wake-ups for tiny batches).
 const MIN_PARALLEL: usize = 128;
+/// Instances sorted into lane groups by mode at a time (on the stack; a window's last group of
+/// each mode may be partial).
+const WINDOW: usize = 256;
 
 /// A batch request that cannot be served; the batch is unchanged.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -663,10 +667,10 @@ impl Job<'_> {
     #[inline(always)]
     fn run_portable(&mut self, ctx: &Ctx<'_>) {
         let d = ctx.channels.len();
-        let mut stepped = [None; W];
+        let mut stepped = [None; WINDOW];
         for i in 0..self.inst.len() {
-            if ctx.lanes && i % W == 0 {
-                stepped = self.step_group(ctx, i);
+            if ctx.lanes && i % WINDOW == 0 {
+                stepped = self.step_lanes_by_mode(ctx, i);
             }
             let inst = &mut self.inst[i];
             let mut x = load_state(self.state, i);
@@ -685,7 +689,7 @@ impl Job<'_> {
                     m[i] = false;
                 }
             } else {
-                let (reward, terminated, truncated) = if let Some(r) = stepped[i % W] {
+                let (reward, terminated, truncated) = if let Some(r) = stepped[i % WINDOW] {
                     r
                 } else if ctx.cfg.noop_model {
                     noop_step(ctx, inst, info)
@@ -716,42 +720,77 @@ impl Job<'_> {
 }
 
 impl Job<'_> {
-    /// Steps the instances `g0..g0 + W` (those still in their episodes) as lanes, writing each
-    /// one's state, observation and info as [`step_instance`] does; returns their results.
+    /// Steps the instances `w0..w0 + WINDOW` still in their TipIn episodes as lanes, grouped by
+    /// the spring mode they start the period in: a lane vector takes one pass of the propagator
+    /// per mode among its lanes, and which instances share one does not change their bits.
+    /// Writes each one's state, observation and info as [`step_instance`] does; returns their
+    /// results (`None`: stepped one at a time by the caller).
     #[inline(always)]
-    fn step_group(&mut self, ctx: &Ctx<'_>, g0: usize) -> [Option<(f64, bool, bool)>; W] {
-        let d = ctx.channels.len();
-        let g1 = (g0 + W).min(self.inst.len());
-        let insts = &mut self.inst[g0..g1];
+    fn step_lanes_by_mode(&mut self, ctx: &Ctx<'_>, w0: usize) -> [Option<(f64, bool, bool)>; WINDOW] {
+        let model = ctx.shared.model();
+        let w1 = (w0 + WINDOW).min(self.inst.len());
         // Lanes need a pedal: a restored snapshot may hold other scenarios, stepped one at a time.
-        let used: [bool; W] =
-            std::array::from_fn(|l| insts.get(l).is_some_and(|s| !s.ended && matches!(s.scenario, Scenario::TipIn(_))));
-        let mut out = [None; W];
-        if used.iter().filter(|&&u| u).count() < MIN_LANES {
-            // Stepped one at a time by the caller (fewer lanes than the vector's cost).
-            return out;
-        }
-        let mut xs = [State::zeros(); W];
-        for l in (0..W).filter(|&l| used[l]) {
-            xs[l] = load_state(self.state, g0 + l);
-        }
-        // Unused lanes compute a copy of the first used one.
-        let rep = used.iter().position(|&u| u).unwrap_or(0);
-        let first = begin(ctx, &mut insts[rep], &xs[rep], self.act[g0 + rep]);
-        let mut periods = [first; W];
-        for l in (rep + 1..W).filter(|&l| used[l]) {
-            periods[l] = begin(ctx, &mut insts[l], &xs[l], self.act[g0 + l]);
-        }
-        step_lanes(ctx, insts, &mut xs, &mut periods, used);
-        for l in (0..W).filter(|&l| used[l]) {
-            let i = g0 + l;
-            let obs = &mut self.last[i * d..(i + 1) * d];
-            let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
-            out[l] = Some(finish(ctx, &mut insts[l], &mut xs[l], &periods[l], obs, info));
-            store_state(self.state, i, &xs[l]);
+        let keys: [Option<usize>; WINDOW] = std::array::from_fn(|k| {
+            let i = w0 + k;
+            let lane = i < w1 && !self.inst[i].ended && matches!(self.inst[i].scenario, Scenario::TipIn(_));
+            lane.then(|| model.mode_of(&load_state(self.state, i)).index())
+        });
+        let mut order = [0; WINDOW];
+        let n = by_key(&keys, &mut order);
+        let mut out = [None; WINDOW];
+        for group in order[..n].chunks(W) {
+            // Fewer lanes than the vector's cost: stepped one at a time by the caller.
+            if group.len() >= MIN_LANES {
+                self.step_group(ctx, w0, group, &mut out);
+            }
         }
         out
     }
+
+    /// Steps the instances `w0 + group[l]` as lanes, writing their results into `out[group[l]]`.
+    #[inline(always)]
+    fn step_group(&mut self, ctx: &Ctx<'_>, w0: usize, group: &[u16], out: &mut [Option<(f64, bool, bool)>]) {
+        let d = ctx.channels.len();
+        let at = |l: usize| w0 + usize::from(group[l]);
+        let mut xs = [State::zeros(); W];
+        for (l, x) in xs.iter_mut().enumerate().take(group.len()) {
+            *x = load_state(self.state, at(l));
+        }
+        // Lanes past the group compute a copy of its first.
+        let first = begin(ctx, &mut self.inst[at(0)], &xs[0], self.act[at(0)]);
+        let mut periods = [first; W];
+        for l in 1..group.len() {
+            periods[l] = begin(ctx, &mut self.inst[at(l)], &xs[l], self.act[at(l)]);
+        }
+        let ids: [usize; W] = std::array::from_fn(|l| at(if l < group.len() { l } else { 0 }));
+        step_lanes(ctx, self.inst, &ids[..group.len()], &mut xs, &mut periods);
+        for l in 0..group.len() {
+            let i = at(l);
+            let obs = &mut self.last[i * d..(i + 1) * d];
+            let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
+            out[usize::from(group[l])] = Some(finish(ctx, &mut self.inst[i], &mut xs[l], &periods[l], obs, info));
+            store_state(self.state, i, &xs[l]);
+        }
+    }
+}
+
+/// A counting sort: the indices `k` of the `Some` keys, by key (then by index), into `order`;
+/// returns how many.
+fn by_key(keys: &[Option<usize>; WINDOW], order: &mut [u16; WINDOW]) -> usize {
+    let mut start = [0; Mode::COUNT + 1];
+    for &m in keys.iter().flatten() {
+        start[m + 1] += 1;
+    }
+    for m in 0..Mode::COUNT {
+        start[m + 1] += start[m];
+    }
+    for (k, m) in keys.iter().enumerate() {
+        if let Some(m) = *m {
+            order[start[m]] = k as u16;
+            start[m] += 1;
+        }
+    }
+    start[Mode::COUNT]
 }
 
 /// Starts a new episode: parameters (randomised if configured), scenario, equilibrium state,
@@ -994,11 +1033,11 @@ fn runs_in_lanes(cfg: &TaskConfig) -> bool {
 }
 
 /// The substeps of up to [`W`] instances' periods at once, as lane vectors (the same bits as
-/// [`substeps`] for each). Lanes not `used` compute a copy of the first used one.
+/// [`substeps`] for each): lane `l` is `insts[ids[l]]`; lanes past them compute a copy of the first.
 #[inline(always)]
-fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &mut [Period; W], used: [bool; W]) {
-    let Some(rep) = used.iter().position(|&u| u) else { return };
-    let lane = |l: usize| if used[l] { l } else { rep };
+fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [State; W], ps: &mut [Period; W]) {
+    let k = ids.len();
+    let lane = |l: usize| if l < k { l } else { 0 };
     let integ = ctx.shared;
     let model = integ.model();
     let (sub, h, lag) = (ctx.sub, ctx.sub.h, ctx.cfg.lag_tau);
@@ -1018,13 +1057,13 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
             lanes.0[l] = xs[v];
         }
         if comp.is_some() {
-            let m = &insts[lane(l)].comp;
+            let m = &insts[ids[lane(l)]].comp;
             for v in 0..NX {
                 (xn[v].0[l], xl[v].0[l]) = (m.model[v], m.twin[v]);
             }
             (side.0[l], te_now.0[l]) = (m.side.code(), p.te_now);
         }
-        (applied.0[l], te0.0[l], w_rigid.0[l]) = (p.applied, p.te0, insts[lane(l)].w_rigid);
+        (applied.0[l], te0.0[l], w_rigid.0[l]) = (p.applied, p.te0, insts[ids[lane(l)]].w_rigid);
         (e_prev.0[l], j_prev.0[l]) = (p.e_prev, p.j_prev);
         (e_sq.0[l], j_sq.0[l], j_peak.0[l]) = (p.e_sq, p.j_sq, p.j_peak);
     }
@@ -1057,7 +1096,7 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
         j_prev = out.jerk;
         end = Some(out);
     }
-    for l in (0..W).filter(|&l| used[l]) {
+    for l in 0..k {
         let p = &mut ps[l];
         (p.demand, p.e_prev, p.j_prev) = (demand.0[l], e_prev.0[l], j_prev.0[l]);
         (p.e_sq, p.j_sq, p.j_peak) = (e_sq.0[l], j_sq.0[l], j_peak.0[l]);
@@ -1069,11 +1108,11 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], xs: &mut [State; W], ps: &m
                 shaft_torque: o.shaft_torque.0[l],
             };
         }
-        insts[l].w_rigid = w_rigid.0[l];
-        insts[l].pedal_state = pedal.state(l);
+        insts[ids[l]].w_rigid = w_rigid.0[l];
+        insts[ids[l]].pedal_state = pedal.state(l);
         xs[l] = State::from_fn(|v, _| x[v].0[l]);
         if comp.is_some() {
-            let m = &mut insts[l].comp;
+            let m = &mut insts[ids[l]].comp;
             m.model = State::from_fn(|v, _| xn[v].0[l]);
             m.twin = State::from_fn(|v, _| xl[v].0[l]);
             m.side = crate::spring::Region::of_code(side.0[l]);

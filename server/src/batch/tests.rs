@@ -689,3 +689,18 @@ fn lanes_step_other_scenarios_one_at_a_time() {
     };
     assert!(run(false) == run(true));
 }
+
+#[test]
+fn lane_groups_are_sorted_by_mode_and_skip_the_rest() {
+    let mut keys = [None; WINDOW];
+    let modes = [4, 1, 4, 8, 1, 4];
+    for (k, m) in [(0, 0), (3, 1), (7, 2), (8, 3), (200, 4), (255, 5)] {
+        keys[k] = Some(modes[m]);
+    }
+    let mut order = [u16::MAX; WINDOW];
+    assert_eq!(by_key(&keys, &mut order), 6);
+    // By mode, then by index; the unkeyed (ended, other scenarios) left out.
+    assert_eq!(order[..6], [3, 200, 0, 7, 255, 8]);
+    assert!(order[6..].iter().all(|&k| k == u16::MAX));
+    assert_eq!(by_key(&[None; WINDOW], &mut order), 0);
+}
