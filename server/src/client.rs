@@ -24,7 +24,7 @@ pub struct RoundTrips {
 
 impl RoundTrips {
     /// Longest polling wait, and the longest recent round trip that makes the next one poll.
-    pub const SPIN: Duration = Duration::from_micros(150);
+    pub const SPIN: Duration = Duration::from_micros(400);
     /// How many of the last round trips the choice looks at.
     pub const RECENT: usize = 8;
     /// Every this many round trips polls whatever the recent ones took.
@@ -50,7 +50,9 @@ impl RoundTrips {
     }
 }
 
-/// Polls `fut` for up to `spin`, yielding to the runtime in between, then waits for it asleep.
+/// Polls `fut` for up to `spin`, yielding to the runtime and to the OS in between (so that the
+/// polling never keeps a runnable thread, such as a local server's step, off this core), then
+/// waits for it asleep.
 async fn spin_then_wait<F: Future>(fut: F, spin: Duration) -> F::Output {
     let mut fut = std::pin::pin!(fut);
     let until = Instant::now() + spin;
@@ -62,6 +64,7 @@ async fn spin_then_wait<F: Future>(fut: F, spin: Duration) -> F::Output {
             return fut.await;
         }
         tokio::task::yield_now().await;
+        std::thread::yield_now();
     }
 }
 
