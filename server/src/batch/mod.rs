@@ -12,10 +12,11 @@
 //! state variable's lanes are contiguous). TipIn periods of the nominal plant (with or without the
 //! compensator) run [`W`] instances at a time as lane vectors ([`step_lanes`]), grouped by the
 //! spring mode they start the period in (a vector pays one propagator pass per mode among its
-//! lanes); the rest, and groups of fewer than [`MIN_LANES`] instances, one at a time. Both give the same bits (the
-//! kernels are generic over one instance and a lane vector, see [`crate::lanes`]). Every instance owns its RNG (seeded from the batch seed
-//! plus its index, as Gymnasium seeds sub-environments), its scenario and clocks, so results are
-//! bit-identical for any thread count and any split. Stepping allocates nothing per instance.
+//! lanes); the rest, and groups of fewer than [`MIN_LANES`] instances, one at a time. Both give
+//! the same bits (the kernels are generic over one instance and a lane vector, see
+//! [`crate::lanes`]). Every instance owns its RNG (seeded from the batch seed plus its index, as
+//! Gymnasium seeds sub-environments), its scenario and clocks, so results are bit-identical for
+//! any thread count and any split. Stepping allocates nothing per instance.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -751,24 +752,24 @@ impl Job<'_> {
     #[inline(always)]
     fn step_group(&mut self, ctx: &Ctx<'_>, w0: usize, group: &[u16], out: &mut [Option<(f64, bool, bool)>]) {
         let d = ctx.channels.len();
-        let at = |l: usize| w0 + usize::from(group[l]);
+        let k = group.len();
+        let ids: [usize; W] = std::array::from_fn(|l| w0 + usize::from(group.get(l).copied().unwrap_or(0)));
+        let ids = &ids[..k];
         let mut xs = [State::zeros(); W];
-        for (l, x) in xs.iter_mut().enumerate().take(group.len()) {
-            *x = load_state(self.state, at(l));
+        for (x, &i) in xs.iter_mut().zip(ids) {
+            *x = load_state(self.state, i);
         }
         // Lanes past the group compute a copy of its first.
-        let first = begin(ctx, &mut self.inst[at(0)], &xs[0], self.act[at(0)]);
+        let first = begin(ctx, &mut self.inst[ids[0]], &xs[0], self.act[ids[0]]);
         let mut periods = [first; W];
-        for l in 1..group.len() {
-            periods[l] = begin(ctx, &mut self.inst[at(l)], &xs[l], self.act[at(l)]);
+        for l in 1..k {
+            periods[l] = begin(ctx, &mut self.inst[ids[l]], &xs[l], self.act[ids[l]]);
         }
-        let ids: [usize; W] = std::array::from_fn(|l| at(if l < group.len() { l } else { 0 }));
-        step_lanes(ctx, self.inst, &ids[..group.len()], &mut xs, &mut periods);
-        for l in 0..group.len() {
-            let i = at(l);
+        step_lanes(ctx, self.inst, ids, &mut xs, &mut periods);
+        for (l, &i) in ids.iter().enumerate() {
             let obs = &mut self.last[i * d..(i + 1) * d];
             let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
-            out[usize::from(group[l])] = Some(finish(ctx, &mut self.inst[i], &mut xs[l], &periods[l], obs, info));
+            out[i - w0] = Some(finish(ctx, &mut self.inst[i], &mut xs[l], &periods[l], obs, info));
             store_state(self.state, i, &xs[l]);
         }
     }
