@@ -1,4 +1,5 @@
-//! For clients of the service: awaiting lock-step round trips with the least latency.
+//! Awaiting lock-step exchanges with the least latency: a client's round trips, and the server's
+//! wait for the next request of a step stream.
 
 use std::future::Future;
 use std::task::Poll;
@@ -15,7 +16,9 @@ use std::time::{Duration, Instant};
 /// locking a small batch into sleeping waits (a slept wait is itself slower, so the last trip
 /// alone kept saying "sleep": 168 µs round trips in a run that otherwise had 35–95 µs).
 /// Meant for a current-thread runtime, where a yield makes the runtime poll its sockets without
-/// blocking.
+/// blocking. The server awaits a step stream's next request with it as well: there the "round
+/// trip" is the client's turn (its decoding, its policy, the next request), polled while clients
+/// come back quickly (a training loop stepping back to back) and asleep while they do not.
 #[derive(Debug, Default)]
 pub struct RoundTrips {
     recent: [Duration; RoundTrips::RECENT],

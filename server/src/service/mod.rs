@@ -23,6 +23,7 @@ pub use self::registry::Registry;
 pub use self::server::{ServeOptions, TlsIdentity, serve, serve_on, shutdown_signal};
 use self::status::{config_status, env_status, sim_status};
 use crate::batch::{INFO_LEN, StepBuffers};
+use crate::client::RoundTrips;
 use crate::proto as pb;
 use crate::proto::driveline_env_server::DrivelineEnv;
 use crate::tasks::TaskConfig;
@@ -159,14 +160,16 @@ impl DrivelineEnv for DrivelineService {
     ) -> Result<Response<Self::StepStreamStream>, Status> {
         // The response stream itself reads the requests and steps: no task or channel between
         // the connection and the step (each hop is a wake-up). It ends after an error, when the
-        // client ends its requests, or, between steps, when the server shuts down.
-        let state = (req.into_inner(), self.registry.clone(), self.stopping.subscribe());
+        // client ends its requests, or, between steps, when the server shuts down. The next
+        // request is awaited polling while the client comes back quickly (see `RoundTrips`):
+        // asleep, the worker's wake-up when it lands costs 20–50 µs on a VM whose core halted.
+        let state = (req.into_inner(), self.registry.clone(), self.stopping.subscribe(), RoundTrips::new());
         let out = futures_util::stream::unfold(Some(state), |state| async move {
-            let (mut inbound, registry, mut stopping) = state?;
+            let (mut inbound, registry, mut stopping, mut gaps) = state?;
             let next = tokio::select! {
                 biased;
                 () = async { drop(stopping.wait_for(|&s| s).await) } => None,
-                msg = inbound.next() => Some(msg),
+                msg = gaps.wait(inbound.next()) => Some(msg),
             };
             let result = match next {
                 None => Err(Status::unavailable("driveline server shutting down: step stream ended")),
@@ -177,7 +180,7 @@ impl DrivelineEnv for DrivelineService {
                     None => Err(Status::invalid_argument("step: missing")),
                 },
             };
-            let more = result.is_ok().then_some((inbound, registry, stopping));
+            let more = result.is_ok().then_some((inbound, registry, stopping, gaps));
             Some((result.map(|s| pb::StepStreamResponse { step: Some(s) }), more))
         });
         Ok(Response::new(Box::pin(out)))
