@@ -480,14 +480,17 @@ impl BatchEnv {
     }
 }
 
-/// Block counts of a parallel step's jobs, largest first (guided scheduling): each takes a
-/// `1/(2t)` share of the blocks left, down to single blocks, so the threads finish within about
-/// one block of each other without many small jobs (15 jobs for 1024 instances on 2 threads).
+/// Block counts of a parallel step's jobs, largest first (guided self-scheduling): each takes a
+/// `1/t` share of the blocks left, down to single blocks, so the threads finish within about one
+/// block of each other with few small jobs (7 jobs for 1024 instances on 2 threads). Small jobs
+/// cost more per instance than their size: a job sorts its own instances into lane groups by
+/// spring mode, and a few instances spread over several modes fill vectors of mixed modes, which
+/// pay one propagator pass per mode (a `1/(2t)` share gave 15 jobs, a third of them one block).
 fn guided_sizes(blocks: usize, threads: usize) -> Vec<usize> {
     let mut sizes = Vec::new();
     let mut left = blocks;
     while left > 0 {
-        let b = (left / (2 * threads.max(1))).max(1);
+        let b = (left / threads.max(1)).max(1);
         sizes.push(b);
         left -= b;
     }

@@ -582,7 +582,8 @@ fn guided_jobs_cover_the_blocks_largest_first() {
         // A few dozen jobs at most: scheduling stays small against the work.
         assert!(sizes.len() <= 2 * threads + 4 * threads * (blocks as f64).log2().ceil() as usize, "{sizes:?}");
     }
-    assert_eq!(super::guided_sizes(64, 2), [16, 12, 9, 6, 5, 4, 3, 2, 1, 1, 1, 1, 1, 1, 1]);
+    assert_eq!(super::guided_sizes(64, 2), [32, 16, 8, 4, 2, 1, 1]);
+    assert_eq!(super::guided_sizes(100, 3), [33, 22, 15, 10, 6, 4, 3, 2, 1, 1, 1, 1, 1]);
 }
 
 #[test]
