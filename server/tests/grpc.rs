@@ -94,62 +94,66 @@ fn assert_same(local: &Local, r: &pb::StepResponse, what: &str) {
 async fn parity_with_in_process_unary_and_streaming() {
     let addr = start(ServeOptions::default()).await;
     let mut c = client(&addr).await;
-    let n = 7;
-    for task in ["TipInRobust-v0", "SpeedTracking-v0"] {
-        for streaming in [false, true] {
-            let created = c
-                .create_batch(pb::CreateBatchRequest {
-                    task: task.into(),
-                    num_envs: n as u32,
-                    seed: Some(42),
-                    config: Some(same_step_config(0.25)),
-                })
-                .await
-                .unwrap()
-                .into_inner();
-            let id = created.batch_id;
-            let mut local = Local::new(task, n, 42, json!({"episode_seconds": 0.25, "autoreset_mode": "same_step"}));
-            let reset = c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
-            let mut obs = vec![0.0; n * local.env.obs_dim()];
-            local.env.reset(None, None, &mut obs).unwrap();
-            assert_eq!(reset.into_inner().observations.unwrap().data, obs);
-            let steps = 60; // over two autoresets
-            // Both tensor forms: raw responses on odd steps, raw actions on every third.
-            let requests: Vec<pb::StepRequest> = (0..steps)
-                .map(|k| pb::StepRequest {
-                    batch_id: id.clone(),
-                    actions: Some(f32_tensor((0..n).map(|i| action(k, i)).collect(), n, 1, k % 3 == 0)),
-                    raw_tensors: k % 2 == 1,
-                })
-                .collect();
-            let responses: Vec<pb::StepResponse> = if streaming {
-                let outbound =
-                    tokio_stream::iter(requests.clone().into_iter().map(|s| pb::StepStreamRequest { step: Some(s) }));
-                let mut inbound = c.step_stream(outbound).await.unwrap().into_inner();
-                let mut out = Vec::new();
-                while let Some(r) = inbound.next().await {
-                    out.push(r.unwrap().step.unwrap());
+    // 130 instances: the shared pool's parallel step and the stream's polling wait (`Gaps`).
+    for n in [7, 130] {
+        for task in ["TipInRobust-v0", "SpeedTracking-v0"] {
+            for streaming in [false, true] {
+                let created = c
+                    .create_batch(pb::CreateBatchRequest {
+                        task: task.into(),
+                        num_envs: n as u32,
+                        seed: Some(42),
+                        config: Some(same_step_config(0.25)),
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
+                let id = created.batch_id;
+                let mut local =
+                    Local::new(task, n, 42, json!({"episode_seconds": 0.25, "autoreset_mode": "same_step"}));
+                let reset = c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
+                let mut obs = vec![0.0; n * local.env.obs_dim()];
+                local.env.reset(None, None, &mut obs).unwrap();
+                assert_eq!(reset.into_inner().observations.unwrap().data, obs);
+                let steps = 60; // over two autoresets
+                // Both tensor forms: raw responses on odd steps, raw actions on every third.
+                let requests: Vec<pb::StepRequest> = (0..steps)
+                    .map(|k| pb::StepRequest {
+                        batch_id: id.clone(),
+                        actions: Some(f32_tensor((0..n).map(|i| action(k, i)).collect(), n, 1, k % 3 == 0)),
+                        raw_tensors: k % 2 == 1,
+                    })
+                    .collect();
+                let responses: Vec<pb::StepResponse> = if streaming {
+                    let outbound = tokio_stream::iter(
+                        requests.clone().into_iter().map(|s| pb::StepStreamRequest { step: Some(s) }),
+                    );
+                    let mut inbound = c.step_stream(outbound).await.unwrap().into_inner();
+                    let mut out = Vec::new();
+                    while let Some(r) = inbound.next().await {
+                        out.push(r.unwrap().step.unwrap());
+                    }
+                    out
+                } else {
+                    let mut out = Vec::new();
+                    for r in &requests {
+                        out.push(c.step(r.clone()).await.unwrap().into_inner());
+                    }
+                    out
+                };
+                assert_eq!(responses.len(), steps);
+                let mut ended = 0;
+                for (k, r) in responses.iter().enumerate() {
+                    local.step(&f32_values(requests[k].actions.clone().unwrap()).unwrap());
+                    assert_same(&local, r, &format!("{task} n={n} streaming={streaming} step {k}"));
+                    let raw = requests[k].raw_tensors;
+                    assert_eq!(r.observations.as_ref().unwrap().raw.is_empty(), !raw, "step {k}: form of observations");
+                    assert_eq!(r.info.as_ref().unwrap().data.is_empty(), raw, "step {k}: form of info");
+                    ended += r.truncated.iter().filter(|t| **t).count();
                 }
-                out
-            } else {
-                let mut out = Vec::new();
-                for r in &requests {
-                    out.push(c.step(r.clone()).await.unwrap().into_inner());
-                }
-                out
-            };
-            assert_eq!(responses.len(), steps);
-            let mut ended = 0;
-            for (k, r) in responses.iter().enumerate() {
-                local.step(&f32_values(requests[k].actions.clone().unwrap()).unwrap());
-                assert_same(&local, r, &format!("{task} streaming={streaming} step {k}"));
-                let raw = requests[k].raw_tensors;
-                assert_eq!(r.observations.as_ref().unwrap().raw.is_empty(), !raw, "step {k}: form of observations");
-                assert_eq!(r.info.as_ref().unwrap().data.is_empty(), raw, "step {k}: form of info");
-                ended += r.truncated.iter().filter(|t| **t).count();
+                assert_eq!(ended, 2 * n, "two episode ends per instance");
+                c.close_batch(pb::CloseBatchRequest { batch_id: id }).await.unwrap();
             }
-            assert_eq!(ended, 2 * n, "two episode ends per instance");
-            c.close_batch(pb::CloseBatchRequest { batch_id: id }).await.unwrap();
         }
     }
 }

@@ -107,6 +107,28 @@ fn step_batch(entry: &Entry, req: pb::StepRequest) -> Result<pb::StepResponse, S
     })
 }
 
+/// Batches from this size on await a stream's next request polling (see [`Gaps`]).
+const POLL_NEXT_ENVS: usize = 128;
+
+/// How a step stream awaits its next request. Large batches' streams poll while the client comes
+/// back quickly (`RoundTrips`): asleep, the worker's wake-up when the request lands costs
+/// 20–50 µs on a VM whose core halted (N = 1024: 0.24–0.31 → 0.28–0.36 of in-process). Small
+/// ones sleep: their round trips are short, and with the client polling as well, the polling
+/// worker took a core from the runtime's other worker, which still had to wake to read the
+/// socket (N = 1: median round trips 42–67 µs asleep, 27–122 µs polling).
+#[derive(Default)]
+struct Gaps {
+    trips: RoundTrips,
+    /// The batch's size, known after its first step.
+    envs: usize,
+}
+
+impl Gaps {
+    async fn next<S: Stream + Unpin>(&mut self, inbound: &mut S) -> Option<S::Item> {
+        if self.envs >= POLL_NEXT_ENVS { self.trips.wait(inbound.next()).await } else { inbound.next().await }
+    }
+}
+
 /// Chunk size of streamed snapshots (well below every message limit).
 const SNAPSHOT_CHUNK: usize = 1 << 20;
 
@@ -160,16 +182,15 @@ impl DrivelineEnv for DrivelineService {
     ) -> Result<Response<Self::StepStreamStream>, Status> {
         // The response stream itself reads the requests and steps: no task or channel between
         // the connection and the step (each hop is a wake-up). It ends after an error, when the
-        // client ends its requests, or, between steps, when the server shuts down. The next
-        // request is awaited polling while the client comes back quickly (see `RoundTrips`):
-        // asleep, the worker's wake-up when it lands costs 20–50 µs on a VM whose core halted.
-        let state = (req.into_inner(), self.registry.clone(), self.stopping.subscribe(), RoundTrips::new());
+        // client ends its requests, or, between steps, when the server shuts down. A large
+        // batch's next request is awaited polling while the client comes back quickly (`Gaps`).
+        let state = (req.into_inner(), self.registry.clone(), self.stopping.subscribe(), Gaps::default());
         let out = futures_util::stream::unfold(Some(state), |state| async move {
             let (mut inbound, registry, mut stopping, mut gaps) = state?;
             let next = tokio::select! {
                 biased;
                 () = async { drop(stopping.wait_for(|&s| s).await) } => None,
-                msg = gaps.wait(inbound.next()) => Some(msg),
+                msg = gaps.next(&mut inbound) => Some(msg),
             };
             let result = match next {
                 None => Err(Status::unavailable("driveline server shutting down: step stream ended")),
@@ -180,6 +201,9 @@ impl DrivelineEnv for DrivelineService {
                     None => Err(Status::invalid_argument("step: missing")),
                 },
             };
+            if let Ok(step) = &result {
+                gaps.envs = step.rewards.len();
+            }
             let more = result.is_ok().then_some((inbound, registry, stopping, gaps));
             Some((result.map(|s| pb::StepStreamResponse { step: Some(s) }), more))
         });
