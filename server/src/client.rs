@@ -16,9 +16,10 @@ use std::time::{Duration, Instant};
 /// locking a small batch into sleeping waits (a slept wait is itself slower, so the last trip
 /// alone kept saying "sleep": 168 µs round trips in a run that otherwise had 35–95 µs).
 /// Meant for a current-thread runtime, where a yield makes the runtime poll its sockets without
-/// blocking. The server awaits a step stream's next request with it as well: there the "round
-/// trip" is the client's turn (its decoding, its policy, the next request), polled while clients
-/// come back quickly (a training loop stepping back to back) and asleep while they do not.
+/// blocking. The server awaits the next request of a large batch's step stream with it as well
+/// (`Gaps` in the service): there the "round trip" is the client's turn (its decoding, its
+/// policy, the next request), polled while the client comes back quickly (a training loop
+/// stepping back to back) and asleep while it does not.
 #[derive(Debug, Default)]
 pub struct RoundTrips {
     recent: [Duration; RoundTrips::RECENT],
