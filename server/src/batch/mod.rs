@@ -20,7 +20,6 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use thiserror::Error;
@@ -227,7 +226,7 @@ pub struct BatchEnv {
     pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
     /// Keeps an own pool's helpers polling between back-to-back steps (`None`: no own pool).
-    warm: Option<Warm>,
+    warm: Option<crew::Warm>,
     started: bool,
     sub: Substeps,
     /// The inverse-simulation compensator of the nominal plant, if configured.
@@ -308,7 +307,7 @@ impl BatchEnv {
             // The calling thread is one of the `t` (see `run_jobs`).
             Threads::Own(t) if t > 1 => {
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(t - 1).build().ok().map(Arc::new);
-                let warm = pool.is_some().then(Warm::default);
+                let warm = pool.is_some().then(crew::Warm::default);
                 (pool, t, warm)
             }
             Threads::Shared(pool) if pool.current_num_threads() > 1 => {
@@ -462,13 +461,7 @@ impl BatchEnv {
             first = end;
         }
         match (&self.pool, parallel) {
-            (Some(pool), true) => {
-                let keep = self.warm.as_mut().is_some_and(Warm::begin);
-                run_jobs(pool, self.threads - 1, jobs, &ctx);
-                if let Some(w) = self.warm.as_mut() {
-                    w.end(pool, self.threads - 1, keep);
-                }
-            }
+            (Some(pool), true) => run_jobs(pool, self.threads - 1, self.warm.as_mut(), jobs, &ctx),
             _ => jobs.iter_mut().for_each(|job| job.run(&ctx)),
         }
         Ok(())
@@ -506,90 +499,31 @@ fn split<'a, T>(s: &mut &'a mut [T], k: usize) -> &'a mut [T] {
 }
 
 /// Runs `jobs` on the calling thread and up to `helpers` of the pool's threads together, each
-/// thread taking the next job no one has taken. A batch of `t` threads uses `t − 1` helpers: its
-/// whole own pool, or part of a shared one (where other batches' callers work alongside).
+/// thread taking the next job no one has taken (see [`crew`]). A batch of `t` threads uses
+/// `t − 1` helpers: its whole own pool, or part of a shared one (where other batches' callers
+/// work alongside).
 ///
 /// The caller works through the step instead of sleeping in it: one thread fewer to wake per
 /// step, and no idle pool thread left spinning against the caller when it goes back to Python
 /// (with `pool.install` the caller slept while the pool's `t` threads worked, and `t + 1` threads
 /// shared `t` cores between steps).
-fn run_jobs(pool: &rayon::ThreadPool, helpers: usize, jobs: Vec<Job<'_>>, ctx: &Ctx<'_>) {
+fn run_jobs(
+    pool: &rayon::ThreadPool,
+    helpers: usize,
+    warm: Option<&mut crew::Warm>,
+    jobs: Vec<Job<'_>>,
+    ctx: &Ctx<'_>,
+) {
     let next = AtomicUsize::new(0);
+    let helpers = helpers.min(jobs.len().saturating_sub(1));
     let jobs: Vec<Mutex<Job<'_>>> = jobs.into_iter().map(Mutex::new).collect();
     let drain = || {
         while let Some(job) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
             job.lock().unwrap_or_else(PoisonError::into_inner).run(ctx);
         }
     };
-    let helpers = helpers.min(jobs.len().saturating_sub(1));
-    let done = AtomicUsize::new(0);
-    pool.in_place_scope(|s| {
-        for _ in 0..helpers {
-            s.spawn(|_| {
-                drain();
-                done.fetch_add(1, Ordering::Release);
-            });
-        }
-        drain();
-        // The helpers' last jobs are single blocks, a few µs: wait for them by polling. The
-        // scope's own join blocks, and waking a blocked thread from another core costs 20–50 µs
-        // on a VM, a third of a 1024-instance step. Past `JOIN_SPIN` (a helper that has not woken
-        // yet, a preempted one) the scope's join takes over.
-        let start = Instant::now();
-        while done.load(Ordering::Acquire) < helpers && start.elapsed() < JOIN_SPIN {
-            std::hint::spin_loop();
-        }
-    });
+    crew::run(pool, helpers, warm, &drain);
 }
-
-/// Keeps the helpers of a batch's own pool polling for up to [`WARM_SPIN`] after a step when the
-/// caller came back quickly last time, so the next step finds them awake. A rayon thread with no
-/// work yields a few dozen times, then sleeps, and waking it from another core costs 20–50 µs on
-/// a VM: about the gap between two steps of a training loop, so without this the helper started
-/// some steps late and the caller did more than its share. A caller that comes back late (a
-/// policy's forward pass in between) gets no polling: the helpers sleep and leave it the cores.
-struct Warm {
-    /// Bumped when a step starts: the pollers of the last step stop.
-    epoch: Arc<AtomicUsize>,
-    last_end: Option<Instant>,
-    /// How long the helpers poll, and the longest gap between steps that earns it.
-    spin: Duration,
-}
-
-impl Default for Warm {
-    fn default() -> Self {
-        Self { epoch: Arc::default(), last_end: None, spin: WARM_SPIN }
-    }
-}
-
-impl Warm {
-    /// Starts a step: releases the pollers; whether to poll after it (the caller's last gap).
-    fn begin(&mut self) -> bool {
-        self.epoch.fetch_add(1, Ordering::Release);
-        self.last_end.is_some_and(|t| t.elapsed() <= self.spin)
-    }
-
-    fn end(&mut self, pool: &rayon::ThreadPool, helpers: usize, keep: bool) {
-        if keep {
-            let (now, start, spin) = (self.epoch.load(Ordering::Acquire), Instant::now(), self.spin);
-            for _ in 0..helpers {
-                let epoch = Arc::clone(&self.epoch);
-                pool.spawn(move || {
-                    while epoch.load(Ordering::Acquire) == now && start.elapsed() < spin {
-                        std::hint::spin_loop();
-                    }
-                });
-            }
-        }
-        self.last_end = Some(Instant::now());
-    }
-}
-
-/// Longest the helpers poll between steps (see [`Warm`]).
-const WARM_SPIN: Duration = Duration::from_micros(200);
-
-/// Longest the caller polls for the helpers at the end of a step (see [`run_jobs`]).
-const JOIN_SPIN: Duration = Duration::from_micros(100);
 
 fn check_len(what: &'static str, got: Option<usize>, expected: usize) -> Result<(), EnvError> {
     match got {
@@ -1238,6 +1172,7 @@ fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64,
     }
 }
 
+mod crew;
 pub mod snapshot;
 
 #[cfg(test)]

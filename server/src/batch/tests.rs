@@ -586,32 +586,6 @@ fn guided_jobs_cover_the_blocks_largest_first() {
     assert_eq!(super::guided_sizes(100, 3), [33, 22, 15, 10, 6, 4, 3, 2, 1, 1, 1, 1, 1]);
 }
 
-#[test]
-fn helpers_poll_between_steps_only_after_a_quick_return_and_stop_at_the_next_step() {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-    let free = |pool: &rayon::ThreadPool| {
-        let t = Instant::now();
-        pool.install(|| ());
-        t.elapsed()
-    };
-    // A quick return earns polling; the next step's start releases the poller at once (without
-    // that, the helper would poll for the whole 30 s).
-    let mut w = Warm { spin: Duration::from_secs(30), ..Warm::default() };
-    assert!(!w.begin(), "no polling before the first step");
-    w.end(&pool, 1, false);
-    assert!(w.begin(), "a caller back within the window");
-    w.end(&pool, 1, true);
-    assert!(w.begin());
-    assert!(free(&pool) < Duration::from_secs(10), "the step's start released the poller");
-    // A late return earns none, and a poller left alone stops by itself after its window.
-    let mut w = Warm { spin: Duration::from_millis(1), ..Warm::default() };
-    w.begin();
-    w.end(&pool, 1, true);
-    assert!(free(&pool) < Duration::from_secs(10), "the poller stopped after its window");
-    std::thread::sleep(Duration::from_millis(20));
-    assert!(!w.begin(), "a caller back after the window");
-}
-
 /// Every output of `steps` steps of random actions, as bits.
 fn run_random(task: &str, n: usize, seed: u64, steps: usize, opts: &Value) -> Vec<u64> {
     let mut env = BatchEnv::new(task, n, Some(seed), opts, Some(2)).unwrap();
