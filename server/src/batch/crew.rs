@@ -16,8 +16,10 @@ use std::time::{Duration, Instant};
 /// Longest the helpers poll for the next step after one (see [`Warm`]).
 const WARM_SPIN: Duration = Duration::from_micros(200);
 
-/// Past this, the caller waiting for a helper that claimed the offer yields its core (a preempted
-/// helper) instead of spinning.
+/// Past this, the caller waiting for a helper that claimed the offer sleeps until the helper is
+/// done (a preempted helper): a caller that kept its core, even yielding, left the helper queued
+/// behind other processes on its own core for a scheduler time slice (steps of several ms when
+/// the cores were oversubscribed).
 const JOIN_SPIN: Duration = Duration::from_micros(100);
 
 /// Runs `work` on the calling thread and on up to `helpers` of `pool`'s threads together (each
@@ -56,6 +58,8 @@ unsafe impl Sync for Erased {}
 /// One step's work, open to helpers until the caller closes it.
 struct Offer {
     work: Erased,
+    /// The caller, woken by the last helper to return after the offer closed.
+    caller: std::thread::Thread,
     /// Helpers that have claimed the offer and not yet returned.
     active: AtomicUsize,
     closed: AtomicBool,
@@ -69,6 +73,7 @@ impl Offer {
         let work = unsafe { std::mem::transmute::<*const (dyn Fn() + Sync + '_), *const (dyn Fn() + Sync)>(work) };
         Self {
             work: Erased(work),
+            caller: std::thread::current(),
             active: AtomicUsize::new(0),
             closed: AtomicBool::new(false),
             panic: Mutex::default(),
@@ -88,8 +93,12 @@ impl Offer {
                 *self.panic.lock().unwrap_or_else(PoisonError::into_inner) = Some(p);
             }
         }
-        // Release: the caller sees everything the work wrote.
-        self.active.fetch_sub(1, Ordering::Release);
+        // The caller sees everything the work wrote. Sequentially consistent with the close:
+        // either the caller sees no claim left, or this sees the offer closed and wakes it (a
+        // wake-up before the caller sleeps is kept for it).
+        if self.active.fetch_sub(1, Ordering::SeqCst) == 1 && self.closed.load(Ordering::SeqCst) {
+            self.caller.unpark();
+        }
     }
 
     fn rethrow(&self) {
@@ -111,7 +120,7 @@ impl Drop for Closing<'_> {
             if start.elapsed() < JOIN_SPIN {
                 std::hint::spin_loop();
             } else {
-                std::thread::yield_now();
+                std::thread::park_timeout(Duration::from_millis(1));
             }
         }
     }
@@ -193,7 +202,10 @@ impl Board {
             } else if self.ended.load(Ordering::Acquire) == seen && self.now() > self.until.load(Ordering::Relaxed) {
                 break;
             } else {
-                std::hint::spin_loop();
+                // Yield to the OS, not just spin: with the cores oversubscribed (other processes
+                // busy), a poller that never gave its core away was preempted for whole time
+                // slices, in the middle of its jobs too (5 % of steps took over 1 ms, against 0.1 %).
+                std::thread::yield_now();
             }
         }
         // Sequentially consistent with `run`'s post and count: an offer posted while this
