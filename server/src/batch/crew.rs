@@ -47,7 +47,6 @@ pub(super) fn run(pool: &rayon::ThreadPool, helpers: usize, warm: Option<&mut Wa
 }
 
 /// `work` with its lifetime erased, so that `'static` helper tasks can hold it.
-#[derive(Clone, Copy)]
 struct Erased(*const (dyn Fn() + Sync + 'static));
 
 // SAFETY: the pointee is `Sync`; it is only called through `Offer::help`, while the caller keeps
