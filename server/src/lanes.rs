@@ -149,7 +149,10 @@ impl M {
     }
     #[inline(always)]
     pub fn all(self) -> bool {
-        self.0.iter().fold(-1, |a, &b| a & b) != 0
+        // Masks hold 0 or −1, so this is `fold(-1, &) != 0`; tested as `any`, it compiles to a
+        // vector test (the fold became a shuffle reduction that read its operand back from the
+        // stack, stalling on the store just before it: 6 % of a TipIn step).
+        !(!self).any()
     }
     /// The lowest lane set.
     #[inline(always)]

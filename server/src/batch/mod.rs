@@ -611,13 +611,16 @@ impl Job<'_> {
                 stepped = self.step_lanes_by_mode(ctx, i);
             }
             let inst = &mut self.inst[i];
-            let mut x = load_state(self.state, i);
             let obs = &mut self.obs[i * d..(i + 1) * d];
             let last = &mut self.last[i * d..(i + 1) * d];
             let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
+            // The plant state is loaded and stored only where this loop changes it (the lanes
+            // store their own; the noop model leaves it).
+            let mut x = State::zeros();
             if inst.ended {
                 // Next-step autoreset: this step resets the instance and ignores its action.
                 reset_instance(ctx, inst, &mut x, None, last);
+                store_state(self.state, i, &x);
                 obs.copy_from_slice(last);
                 info.fill(0.0);
                 self.rew[i] = 0.0;
@@ -632,7 +635,10 @@ impl Job<'_> {
                 } else if ctx.cfg.noop_model {
                     noop_step(ctx, inst, info)
                 } else {
-                    step_instance(ctx, inst, &mut x, self.act[i], last, info)
+                    x = load_state(self.state, i);
+                    let r = step_instance(ctx, inst, &mut x, self.act[i], last, info);
+                    store_state(self.state, i, &x);
+                    r
                 };
                 self.rew[i] = reward;
                 self.term[i] = terminated;
@@ -647,12 +653,12 @@ impl Job<'_> {
                         fo[i * d..(i + 1) * d].copy_from_slice(last);
                     }
                     reset_instance(ctx, inst, &mut x, None, last);
+                    store_state(self.state, i, &x);
                 } else {
                     inst.ended = ended;
                 }
                 obs.copy_from_slice(last);
             }
-            store_state(self.state, i, &x);
         }
     }
 }
@@ -668,11 +674,16 @@ impl Job<'_> {
         let model = ctx.shared.model();
         let w1 = (w0 + WINDOW).min(self.inst.len());
         // Lanes need a pedal: a restored snapshot may hold other scenarios, stepped one at a time.
-        let keys: [Option<usize>; WINDOW] = std::array::from_fn(|k| {
-            let i = w0 + k;
-            let lane = i < w1 && !self.inst[i].ended && matches!(self.inst[i].scenario, Scenario::TipIn(_));
-            lane.then(|| model.mode_of(&load_state(self.state, i)).index())
-        });
+        // A loop over the twists alone (`from_fn` over the window with whole states stayed a call).
+        let mut keys = [None; WINDOW];
+        for (k, key) in keys[..w1 - w0].iter_mut().enumerate() {
+            let (i, inst) = (w0 + k, &self.inst[w0 + k]);
+            if !inst.ended && matches!(inst.scenario, Scenario::TipIn(_)) {
+                let twist = |v: usize| self.state[slot(i, v)];
+                let clutch = model.clutch.region(twist(idx::CLUTCH_TWIST));
+                *key = Some(Mode { clutch, backlash: model.backlash.region(twist(idx::BACKLASH_TWIST)) }.index());
+            }
+        }
         let mut order = [0; WINDOW];
         let n = by_key(&keys, &mut order);
         let mut out = [None; WINDOW];
@@ -697,10 +708,10 @@ impl Job<'_> {
             *x = load_state(self.state, i);
         }
         // Lanes past the group compute a copy of its first.
-        let first = begin(ctx, &mut self.inst[ids[0]], &xs[0], self.act[ids[0]]);
+        let first = begin(ctx, &mut self.inst[ids[0]], self.act[ids[0]]);
         let mut periods = [first; W];
         for l in 1..k {
-            periods[l] = begin(ctx, &mut self.inst[ids[l]], &xs[l], self.act[ids[l]]);
+            periods[l] = begin(ctx, &mut self.inst[ids[l]], self.act[ids[l]]);
         }
         step_lanes(ctx, self.inst, ids, &mut xs, &mut periods);
         for (l, &i) in ids.iter().enumerate() {
@@ -859,7 +870,8 @@ fn step_instance(
     obs: &mut [f32],
     info: &mut [f64],
 ) -> (f64, bool, bool) {
-    let mut p = begin(ctx, inst, x, action);
+    let mut p = begin(ctx, inst, action);
+    start_outputs(ctx, inst, x, &mut p);
     substeps(ctx, inst, x, &mut p);
     finish(ctx, inst, x, &p, obs, info)
 }
@@ -872,10 +884,10 @@ fn track_signal(cfg: &TaskConfig, o: &Outputs) -> f64 {
     }
 }
 
-/// A period's start: the command through the delay line, the pedal's sampler, the outputs now.
+/// A period's start: the command through the delay line, the pedal's sampler (the outputs now
+/// follow, [`start_outputs`], or in the lanes [`step_lanes`]).
 #[inline(always)]
-fn begin(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, action: f32) -> Period {
-    let integ: &PiecewiseExact = inst.model.as_deref().unwrap_or(ctx.shared);
+fn begin(ctx: &Ctx<'_>, inst: &mut Instance, action: f32) -> Period {
     let cmd = action_to_torque(action);
     let applied = if inst.delay.is_empty() {
         cmd
@@ -893,9 +905,7 @@ fn begin(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, action: f32) -> Period {
     // TipIn: the rigid reference's step over one substep, the batch's for the nominal plant
     // (randomised instances make their own).
     let rigid = pedal.as_ref().map(|_| if inst.model.is_none() { ctx.sub.rigid } else { inst.rigid.step(ctx.sub.h) });
-    let start = integ.model().outputs(x);
     let demand = pedal.as_ref().map_or(0.0, |p| p.value());
-    let e_prev = track_signal(ctx.cfg, &start) - reference(inst, inst.t, demand);
     Period {
         cmd,
         applied,
@@ -904,13 +914,25 @@ fn begin(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, action: f32) -> Period {
         pedal,
         rigid,
         demand,
-        e_prev,
-        j_prev: start.jerk,
+        e_prev: 0.0,
+        j_prev: 0.0,
         e_sq: 0.0,
         j_sq: 0.0,
-        j_peak: start.jerk.abs(),
-        end: start,
+        j_peak: 0.0,
+        end: Outputs::default(),
     }
+}
+
+/// The outputs at a period's start, one instance at a time: the tracking error's and jerk's
+/// first samples.
+#[inline(always)]
+fn start_outputs(ctx: &Ctx<'_>, inst: &Instance, x: &State, p: &mut Period) {
+    let integ: &PiecewiseExact = inst.model.as_deref().unwrap_or(ctx.shared);
+    let start = integ.model().outputs(x);
+    p.e_prev = track_signal(ctx.cfg, &start) - reference(inst, inst.t, p.demand);
+    p.j_prev = start.jerk;
+    p.j_peak = start.jerk.abs();
+    p.end = start;
 }
 
 /// A period's substeps, one instance at a time.
@@ -971,7 +993,7 @@ fn runs_in_lanes(cfg: &TaskConfig) -> bool {
 }
 
 /// The substeps of up to [`W`] instances' periods at once, as lane vectors (the same bits as
-/// [`substeps`] for each): lane `l` is `insts[ids[l]]`; lanes past them compute a copy of the first.
+/// [`start_outputs`] and [`substeps`] for each): lane `l` is `insts[ids[l]]`; lanes past them compute a copy of the first.
 #[inline(always)]
 fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [State; W], ps: &mut [Period; W]) {
     let k = ids.len();
@@ -985,7 +1007,6 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [St
     let zero = F::splat(0.0);
     let mut x = [zero; NX];
     let (mut applied, mut te0, mut w_rigid) = (zero, zero, zero);
-    let (mut e_prev, mut j_prev, mut e_sq, mut j_sq, mut j_peak) = (zero, zero, zero, zero, zero);
     // The compensator's memories: its model's and twin's states, the side, the lagged torque.
     let comp = ctx.comp;
     let (mut xn, mut xl, mut side, mut te_now) = ([zero; NX], [zero; NX], zero, zero);
@@ -1002,12 +1023,15 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [St
             (side.0[l], te_now.0[l]) = (m.side.code(), p.te_now);
         }
         (applied.0[l], te0.0[l], w_rigid.0[l]) = (p.applied, p.te0, insts[ids[lane(l)]].w_rigid);
-        (e_prev.0[l], j_prev.0[l]) = (p.e_prev, p.j_prev);
-        (e_sq.0[l], j_sq.0[l], j_peak.0[l]) = (p.e_sq, p.j_sq, p.j_peak);
     }
-    let mut pedal = PedalLanes::new(std::array::from_fn(|l| ps[lane(l)].pedal.expect("TipIn lanes have a pedal")));
+    let mut pedal =
+        PedalLanes::new(std::array::from_fn(|l| ps[lane(l)].pedal.as_ref().expect("TipIn lanes have a pedal")));
     let mut demand = pedal.value();
-    let mut end = None;
+    // The outputs at the start ([`start_outputs`] of every lane; the sums start at zero).
+    let start = model.outputs_of(&x);
+    let mut e_prev = start.accel - nominal.accel_of(w_rigid, demand.clamp(lo, hi));
+    let (mut j_prev, mut e_sq, mut j_sq, mut j_peak) = (start.jerk, zero, zero, start.jerk.abs());
+    let mut end = start;
     for k in 0..sub.n {
         let te = if let Some(c) = comp {
             compensated(c, sub, lag, c.clip(c.demand_of(&xn, &xl, side, applied)), &mut te_now)
@@ -1032,20 +1056,18 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [St
         j_peak = j_peak.max(out.jerk.abs());
         e_prev = e;
         j_prev = out.jerk;
-        end = Some(out);
+        end = out;
     }
     for l in 0..k {
         let p = &mut ps[l];
         (p.demand, p.e_prev, p.j_prev) = (demand.0[l], e_prev.0[l], j_prev.0[l]);
         (p.e_sq, p.j_sq, p.j_peak) = (e_sq.0[l], j_sq.0[l], j_peak.0[l]);
-        if let Some(o) = &end {
-            p.end = Outputs {
-                accel: o.accel.0[l],
-                jerk: o.jerk.0[l],
-                vehicle_speed: o.vehicle_speed.0[l],
-                shaft_torque: o.shaft_torque.0[l],
-            };
-        }
+        p.end = Outputs {
+            accel: end.accel.0[l],
+            jerk: end.jerk.0[l],
+            vehicle_speed: end.vehicle_speed.0[l],
+            shaft_torque: end.shaft_torque.0[l],
+        };
         insts[ids[l]].w_rigid = w_rigid.0[l];
         insts[ids[l]].pedal_state = pedal.state(l);
         xs[l] = State::from_fn(|v, _| x[v].0[l]);

@@ -129,11 +129,9 @@ pub struct PedalSampler {
 
 impl PedalSampler {
     fn sync(&mut self) {
-        let s = &self.scenario;
-        self.moving = self.t >= s.onset;
+        self.moving = self.t >= self.scenario.onset;
         if self.moving {
-            let (y, dy) = second_order_step_state(s.zeta, s.omega_n, self.t - s.onset);
-            (self.y, self.dy) = (y - 1.0, dy);
+            (self.y, self.dy) = moving_state(self.scenario.zeta, self.scenario.omega_n, self.t - self.scenario.onset);
         }
     }
 
@@ -163,6 +161,13 @@ impl PedalSampler {
     }
 }
 
+/// The filter state `(y − 1, y')` a time `since` after the onset, by the closed form.
+#[inline]
+fn moving_state(zeta: f64, omega_n: f64, since: f64) -> (f64, f64) {
+    let (y, dy) = second_order_step_state(zeta, omega_n, since);
+    (y - 1.0, dy)
+}
+
 /// The demand from the filter state `y − 1` (the sampler's `y`).
 #[inline(always)]
 fn demand<T: Real>(moving: T::Mask, t0: T, t1: T, y: T) -> T {
@@ -176,25 +181,33 @@ fn filter_step<T: Real>(m: [T; 4], y: T, dy: T) -> (T, T) {
 }
 
 /// [`W`] samplers advanced together (the batch's lane vectors): the lanes whose pedal moves by
-/// the filter's transition on lane vectors, the others by their own sampler until their onset.
+/// the filter's transition on lane vectors, the others wait for their onset (as
+/// [`PedalSampler::advance`] does, lane by lane).
 #[derive(Clone, Copy, Debug)]
 pub struct PedalLanes {
-    each: [PedalSampler; W],
     y: F,
     dy: F,
     m: [F; 4],
     t0: F,
     t1: F,
     moving: M,
+    /// Every lane moves (then no lane can start; tested once per grid point).
+    all_moving: bool,
     /// Each lane's time and onset (the waiting lanes' clocks) and the grid step.
     t: F,
     onset: F,
     dt: F,
+    /// The filter's damping and natural frequency (a waiting lane's closed form at its onset).
+    zeta: F,
+    omega_n: F,
 }
 
 impl PedalLanes {
-    pub fn new(each: [PedalSampler; W]) -> Self {
-        let lanes = |f: &dyn Fn(&PedalSampler) -> f64| F::from_fn(|l| f(&each[l]));
+    /// The samplers side by side (read in place: gathering copies of whole samplers first cost
+    /// 4 % of a TipIn step).
+    #[inline(always)]
+    pub fn new(each: [&PedalSampler; W]) -> Self {
+        let lanes = |f: &dyn Fn(&PedalSampler) -> f64| F::from_fn(|l| f(each[l]));
         Self {
             y: lanes(&|s| s.y),
             dy: lanes(&|s| s.dy),
@@ -202,10 +215,12 @@ impl PedalLanes {
             t0: lanes(&|s| s.scenario.t0),
             t1: lanes(&|s| s.scenario.t1),
             moving: M::from_fn(|l| each[l].moving),
+            all_moving: each.iter().all(|s| s.moving),
             t: lanes(&|s| s.t),
             onset: lanes(&|s| s.scenario.onset),
             dt: lanes(&|s| s.dt),
-            each,
+            zeta: lanes(&|s| s.scenario.zeta),
+            omega_n: lanes(&|s| s.scenario.omega_n),
         }
     }
 
@@ -228,7 +243,7 @@ impl PedalLanes {
         // only to them, as in `PedalSampler::advance`.
         (self.y, self.dy) = filter_step(self.m, self.y, self.dy);
         self.t = self.t + self.dt;
-        if !self.moving.all() {
+        if !self.all_moving {
             let starting = !self.moving & self.t.ge(self.onset);
             if starting.any() {
                 self.start(starting);
@@ -236,17 +251,17 @@ impl PedalLanes {
         }
     }
 
-    /// The lanes whose onset has come start moving.
+    /// The lanes whose onset has come start moving (from the closed form, as
+    /// [`PedalSampler::sync`] does).
     #[cold]
     #[inline(never)]
     fn start(&mut self, lanes: M) {
         for l in lanes.lanes() {
-            let s = &mut self.each[l];
-            s.t = self.t.0[l];
-            s.sync();
-            (self.y.0[l], self.dy.0[l]) = (s.y, s.dy);
+            (self.y.0[l], self.dy.0[l]) =
+                moving_state(self.zeta.0[l], self.omega_n.0[l], self.t.0[l] - self.onset.0[l]);
             self.moving = self.moving.with(l);
         }
+        self.all_moving = self.moving.all();
     }
 }
 
