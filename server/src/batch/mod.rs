@@ -1058,6 +1058,7 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [St
         j_prev = out.jerk;
         end = out;
     }
+    let pedal_states = pedal.states();
     for l in 0..k {
         let p = &mut ps[l];
         (p.demand, p.e_prev, p.j_prev) = (demand.0[l], e_prev.0[l], j_prev.0[l]);
@@ -1069,7 +1070,7 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [St
             shaft_torque: end.shaft_torque.0[l],
         };
         insts[ids[l]].w_rigid = w_rigid.0[l];
-        insts[ids[l]].pedal_state = pedal.state(l);
+        insts[ids[l]].pedal_state = pedal_states[l];
         xs[l] = State::from_fn(|v, _| x[v].0[l]);
         if comp.is_some() {
             let m = &mut insts[ids[l]].comp;

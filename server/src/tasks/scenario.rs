@@ -230,10 +230,11 @@ impl PedalLanes {
         demand(self.moving, self.t0, self.t1, self.y)
     }
 
-    /// Lane `l`'s [`PedalSampler::state`] (waiting lanes keep zeros).
+    /// Every lane's [`PedalSampler::state`] (waiting lanes keep zeros). All at once: read one
+    /// lane at a time inside the caller's loop, the mask was copied whole for each lane.
     #[inline(always)]
-    pub fn state(&self, l: usize) -> PedalState {
-        PedalState { y: self.y.0[l], dy: self.dy.0[l], moving: self.moving.lane(l) }
+    pub fn states(&self) -> [PedalState; W] {
+        std::array::from_fn(|l| PedalState { y: self.y.0[l], dy: self.dy.0[l], moving: self.moving.lane(l) })
     }
 
     /// Moves every lane to the next grid point.
