@@ -151,7 +151,7 @@ impl M {
     pub fn all(self) -> bool {
         // Masks hold 0 or −1, so this is `fold(-1, &) != 0`; tested as `any`, it compiles to a
         // vector test (the fold became a shuffle reduction that read its operand back from the
-        // stack, stalling on the store just before it: 6 % of a TipIn step).
+        // stack, stalling on the store just before it: 6 % of a TipIn step's profile samples).
         !(!self).any()
     }
     /// The lowest lane set.

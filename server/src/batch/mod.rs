@@ -993,7 +993,8 @@ fn runs_in_lanes(cfg: &TaskConfig) -> bool {
 }
 
 /// The substeps of up to [`W`] instances' periods at once, as lane vectors (the same bits as
-/// [`start_outputs`] and [`substeps`] for each): lane `l` is `insts[ids[l]]`; lanes past them compute a copy of the first.
+/// [`start_outputs`] and [`substeps`] for each): lane `l` is `insts[ids[l]]`; lanes past them
+/// compute a copy of the first.
 #[inline(always)]
 fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [State; W], ps: &mut [Period; W]) {
     let k = ids.len();

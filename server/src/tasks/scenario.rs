@@ -203,8 +203,8 @@ pub struct PedalLanes {
 }
 
 impl PedalLanes {
-    /// The samplers side by side (read in place: gathering copies of whole samplers first cost
-    /// 4 % of a TipIn step).
+    /// The samplers side by side, read in place (gathering copies of the whole samplers first
+    /// took 4 % of a TipIn step's profile samples).
     #[inline(always)]
     pub fn new(each: [&PedalSampler; W]) -> Self {
         let lanes = |f: &dyn Fn(&PedalSampler) -> f64| F::from_fn(|l| f(each[l]));
@@ -230,8 +230,8 @@ impl PedalLanes {
         demand(self.moving, self.t0, self.t1, self.y)
     }
 
-    /// Every lane's [`PedalSampler::state`] (waiting lanes keep zeros). All at once: read one
-    /// lane at a time inside the caller's loop, the mask was copied whole for each lane.
+    /// Every lane's [`PedalSampler::state`] (waiting lanes keep zeros), all at once: read lane by
+    /// lane inside the caller's write-back loop, the mask was copied whole for each lane.
     #[inline(always)]
     pub fn states(&self) -> [PedalState; W] {
         std::array::from_fn(|l| PedalState { y: self.y.0[l], dy: self.dy.0[l], moving: self.moving.lane(l) })
