@@ -191,8 +191,6 @@ pub struct PedalLanes {
     t0: F,
     t1: F,
     moving: M,
-    /// Every lane moves (then no lane can start; tested once per grid point).
-    all_moving: bool,
     /// Each lane's time and onset (the waiting lanes' clocks) and the grid step.
     t: F,
     onset: F,
@@ -215,7 +213,6 @@ impl PedalLanes {
             t0: lanes(&|s| s.scenario.t0),
             t1: lanes(&|s| s.scenario.t1),
             moving: M::from_fn(|l| each[l].moving),
-            all_moving: each.iter().all(|s| s.moving),
             t: lanes(&|s| s.t),
             onset: lanes(&|s| s.scenario.onset),
             dt: lanes(&|s| s.dt),
@@ -244,7 +241,7 @@ impl PedalLanes {
         // only to them, as in `PedalSampler::advance`.
         (self.y, self.dy) = filter_step(self.m, self.y, self.dy);
         self.t = self.t + self.dt;
-        if !self.all_moving {
+        if !self.moving.all() {
             let starting = !self.moving & self.t.ge(self.onset);
             if starting.any() {
                 self.start(starting);
@@ -262,7 +259,6 @@ impl PedalLanes {
                 moving_state(self.zeta.0[l], self.omega_n.0[l], self.t.0[l] - self.onset.0[l]);
             self.moving = self.moving.with(l);
         }
-        self.all_moving = self.moving.all();
     }
 }
 
