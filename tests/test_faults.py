@@ -63,6 +63,14 @@ def test_bad_tls_files_stop_the_server_at_start(driveline_bin: Path, tmp_path: P
         assert message in done.stderr, done.stderr
 
 
+def test_bad_serve_flags_stop_the_server_at_start(driveline_bin: Path) -> None:
+    for flag in ["--threads", "--io-threads", "--max-envs", "--max-message-mib"]:
+        args = [str(driveline_bin), "serve", "--listen", "127.0.0.1:0", flag, "0"]
+        done = subprocess.run(args, capture_output=True, text=True, timeout=30)
+        assert done.returncode != 0, flag
+        assert flag in done.stderr and "at least 1" in done.stderr, done.stderr
+
+
 # A 0.5 s control period at the smallest substep, 10 µs: 50 000 integration substeps per step, a
 # slow step for its size (so the messages stay small).
 _SLOW = {"control_period": 0.5, "substep": 1e-5}
@@ -175,6 +183,34 @@ def test_a_client_killed_mid_stream_leaves_nothing_after_the_idle_timeout(make_s
     env.reset(seed=1)
     env.step(np.zeros((2, 1), dtype=np.float32))
     env.close()
+
+
+def test_a_long_step_of_a_small_batch_does_not_hold_up_other_calls(make_server) -> None:
+    # On 2 cores the server's async runtime has a single thread by default (--io-threads): a
+    # step runs on it only when instances x substeps per period is small, so this one (at most
+    # 2048 instances, 50 000 substeps each) goes to the blocking pool and other calls go on.
+    server = make_server()
+    n = min(2048, _instances_for(server.stub, 1.0))
+    slow = _slow_batch(server.stub, n)
+    quick = server.stub.CreateBatch(pb.CreateBatchRequest(task="TipIn-v0", num_envs=4, seed=0)).batch_id
+    server.stub.Reset(pb.ResetRequest(batch_id=quick))
+    ended: dict[str, float] = {}
+
+    def slow_step() -> None:
+        server.stub.Step(_step(slow, n), timeout=120)
+        ended["slow"] = time.perf_counter()
+
+    worker = threading.Thread(target=slow_step)
+    start = time.perf_counter()
+    worker.start()
+    time.sleep(0.05)
+    for _ in range(20):
+        assert len(server.stub.Step(_step(quick, 4), timeout=30).rewards) == 4
+    ended["quick"] = time.perf_counter()
+    worker.join()
+    quick_s, slow_s = ended["quick"] - start, ended["slow"] - start
+    print(f"20 steps of 4 instances in {quick_s:.3f} s; the slow step of {n}: {slow_s:.2f} s")
+    assert ended["quick"] < ended["slow"], "the small batch's calls waited for the other batch's long step"
 
 
 def test_sigterm_drains_an_in_flight_call(make_server) -> None:

@@ -102,25 +102,35 @@ def median_rtt_us(address: str, stream: bool, steps: int) -> float:
     return float(np.median(lat) * 1e6)
 
 
-def grpc_figures(t: float) -> dict[str, float]:
+def start_server(*args: str) -> tuple[subprocess.Popen, str]:
+    """A ``driveline serve`` on a free loopback port, and its address."""
     binary = ROOT / "target" / "release" / "driveline"
-    server = subprocess.Popen([str(binary), "serve", "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE, text=True)
+    server = subprocess.Popen(
+        [str(binary), "serve", "--listen", "127.0.0.1:0", *args], stdout=subprocess.PIPE, text=True
+    )
+    return server, server.stdout.readline().strip().rsplit(" ", 1)[-1]
+
+
+def grpc_figures(t: float) -> dict[str, float]:
+    server, address = start_server()
+    # Context: the same stream on a server whose async runtime has two threads (the default has
+    # half the cores: one here).
+    server_2, address_2 = start_server("--io-threads", "2")
     try:
-        address = server.stdout.readline().strip().rsplit(" ", 1)[-1]
         out: dict[str, float] = {}
         n = 1024
         acts = random_actions(n, shape_1=False)
         local = _core.BatchEnv("TipIn-v0", n, 0, "{}", None)
         local.reset(None, None)
-        remote = RemoteBatch(address, "TipIn-v0", n, {}, seed=0, stream=True)
-        remote.reset()
+        remotes = [RemoteBatch(a, "TipIn-v0", n, {}, seed=0, stream=True) for a in (address, address_2)]
+        for r in remotes:
+            r.reset()
         # Interleaved, best of three each (see `best`).
-        runs = [
-            (rate(lambda k: local.step(acts[k % 32]), n, t / 2), rate(lambda k: remote.step(acts[k % 32]), n, t / 2))
-            for _ in range(3)
-        ]
-        out["inproc_1024"], out["stream_1024"] = max(r[0] for r in runs), max(r[1] for r in runs)
-        remote.close()
+        steps = [local.step] + [r.step for r in remotes]
+        runs = [[rate(lambda k, step=step: step(acts[k % 32]), n, t / 2) for step in steps] for _ in range(3)]
+        out["inproc_1024"], out["stream_1024"], out["stream_1024_io2"] = (max(r[i] for r in runs) for i in range(3))
+        for r in remotes:
+            r.close()
         out["rtt_1_us"] = median_rtt_us(address, stream=True, steps=max(200, int(t * 1000)))
         # Context: a unary Step call through grpcio (``?stream=0``), as a plain Python gRPC client steps.
         out["rtt_1_us_grpcio"] = median_rtt_us(address, stream=False, steps=max(200, int(t * 500)))
@@ -133,8 +143,9 @@ def grpc_figures(t: float) -> dict[str, float]:
             out["rtt_1_us_rust"] = float(text.split("median step round trip ")[1].split()[0])
         return out
     finally:
-        server.terminate()
-        server.wait(timeout=10)
+        for s in (server, server_2):
+            s.terminate()
+            s.wait(timeout=10)
 
 
 def machine_scaling() -> float:
@@ -279,7 +290,8 @@ def main() -> int:
         "gRPC StepStream N=1024 vs in-process",
         f"{ratio:.0%}",
         "≥ 50 %",
-        f"in-process {g['inproc_1024'] / 1e6:.2f} M/s",
+        f"in-process {g['inproc_1024'] / 1e6:.2f} M/s; server --io-threads 2: "
+        f"{g['stream_1024_io2'] / g['inproc_1024']:.0%}",
         ratio >= 0.5,
     )
     if "rtt_1_us_rust" in g:

@@ -22,7 +22,7 @@ use self::registry::Entry;
 pub use self::registry::Registry;
 pub use self::server::{ServeOptions, TlsIdentity, serve, serve_on, shutdown_signal};
 use self::status::{config_status, env_status, sim_status};
-use crate::batch::{INFO_LEN, StepBuffers};
+use crate::batch::{BatchEnv, INFO_LEN, StepBuffers};
 use crate::client::RoundTrips;
 use crate::proto as pb;
 use crate::proto::driveline_env_server::DrivelineEnv;
@@ -59,21 +59,26 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, Status> + Sen
     tokio::task::spawn_blocking(f).await.map_err(|e| Status::internal(format!("worker failed: {e}")))?
 }
 
-/// Batches up to this size are stepped on the async worker itself. Their step takes at most
-/// about half a millisecond; handing it to the blocking pool and back costs two thread wake-ups,
+/// Steps of at most this much work (instances × integration substeps per control period: 2048
+/// instances at the default 10) run on the async worker itself. Such a step takes at most about
+/// half a millisecond; handing it to the blocking pool and back costs two thread wake-ups,
 /// 20–50 µs each on a 2-core VM (measured: inline steps gave `StepStream` at N = 1024 about
-/// 15 % more throughput). Meanwhile the runtime's other workers take this one's queued tasks.
-/// Larger batches go to the blocking pool, so that they do not hold up other clients.
-const INLINE_STEP_ENVS: usize = 2048;
+/// 15 % more throughput). The bound is on the work, not the batch size, because the runtime may
+/// have a single worker (`driveline serve`'s default on 2 cores): an inline step holds up every
+/// other call for its length, so a small batch with a long period or a fine substep must not
+/// run inline. Larger steps go to the blocking pool.
+const INLINE_STEP_WORK: usize = 2048 * 10;
 
-/// One step of a batch, on the blocking pool unless the batch is small.
+/// Whether `env`'s steps are short enough to run on the async worker (see [`INLINE_STEP_WORK`]).
+fn steps_inline(env: &BatchEnv) -> bool {
+    let cfg = env.config();
+    env.num_envs().saturating_mul(crate::integrator::substeps(cfg.control_period, cfg.substep)) <= INLINE_STEP_WORK
+}
+
+/// One step of a batch, on the blocking pool unless it is short.
 async fn step_on_worker(registry: &Registry, req: pb::StepRequest) -> Result<pb::StepResponse, Status> {
     let entry = registry.get(&req.batch_id)?;
-    if entry.num_envs <= INLINE_STEP_ENVS {
-        step_batch(&entry, req)
-    } else {
-        blocking(move || step_batch(&entry, req)).await
-    }
+    if entry.inline_step { step_batch(&entry, req) } else { blocking(move || step_batch(&entry, req)).await }
 }
 
 /// One step of a batch (shared by `Step` and `StepStream`).

@@ -16,6 +16,8 @@ pub struct Entry {
     pub id: String,
     pub task: &'static str,
     pub num_envs: usize,
+    /// Its steps run on the async worker (`steps_inline`).
+    pub inline_step: bool,
     env: Mutex<BatchEnv>,
     last_used: Mutex<Instant>,
 }
@@ -121,6 +123,7 @@ impl Registry {
             id: id.clone(),
             task,
             num_envs,
+            inline_step: super::steps_inline(&env),
             env: Mutex::new(env),
             last_used: Mutex::new(Instant::now()),
         });

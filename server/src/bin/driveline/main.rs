@@ -68,6 +68,11 @@ struct ServeArgs {
     /// shared by all batches (default: all cores).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// Threads of the async runtime that moves the calls' bytes and steps batches of up to
+    /// 2048 instances inline (default: half the cores, at least one; see the README's
+    /// performance notes).
+    #[arg(long, value_name = "N")]
+    io_threads: Option<usize>,
     /// Largest request or response message in MiB.
     #[arg(long, value_name = "MIB", default_value_t = 64)]
     max_message_mib: usize,
@@ -365,8 +370,8 @@ fn serve_cmd(a: &ServeArgs) -> Result<(), String> {
     if !(a.idle_timeout.is_finite() && a.idle_timeout > 0.0) {
         return Err(format!("--idle-timeout must be a positive number of seconds, got {}", a.idle_timeout));
     }
-    if a.max_envs == 0 || a.max_message_mib == 0 || a.threads == Some(0) {
-        return Err("--max-envs, --max-message-mib and --threads must be at least 1".into());
+    if a.max_envs == 0 || a.max_message_mib == 0 || a.threads == Some(0) || a.io_threads == Some(0) {
+        return Err("--max-envs, --max-message-mib, --threads and --io-threads must be at least 1".into());
     }
     let auth_token = match &a.auth_token_file {
         None => None,
@@ -409,7 +414,13 @@ fn serve_cmd(a: &ServeArgs) -> Result<(), String> {
         auth_token,
         tls,
     };
+    // Half the cores by default: the physics has its own pool. A lock-step stream keeps one
+    // runtime thread busy; a second one on a 2-core machine mostly woke to steal the stream's
+    // task and took a core from the step (N = 1024 stream 10–25 % slower with two than with
+    // one; two concurrent N = 1024 streams 14 % faster with two).
+    let io_threads = a.io_threads.unwrap_or_else(|| (defaults.threads / 2).max(1));
     let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(io_threads)
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the runtime: {e}"))?;
