@@ -62,18 +62,24 @@ def spaces_from_spec(spec: dict[str, Any]) -> tuple[spaces.Box, spaces.Box]:
 
 
 def as_actions(actions: Any, num_envs: int) -> np.ndarray:
-    """Validates a batch of actions: shape (num_envs,) or (num_envs, 1), finite numbers."""
+    """Validates a batch of actions: shape (num_envs,) or (num_envs, 1), numbers. Non-finite
+    values are the engine's to reject (the in-process batch and the server both raise before
+    changing anything, with the same message)."""
+    # The common case, a policy's float32 array of the right shape: no copy, no conversion.
+    if (
+        type(actions) is np.ndarray
+        and actions.dtype == np.float32
+        and actions.shape in ((num_envs,), (num_envs, 1))
+        and actions.flags.c_contiguous
+    ):
+        return actions.reshape(num_envs)
     try:
         a = np.asarray(actions, dtype=np.float32)
     except (TypeError, ValueError) as e:
         raise ValueError(f"actions must be numbers, got {type(actions).__name__}: {e}") from None
     if a.shape not in ((num_envs,), (num_envs, 1)) and not (num_envs == 1 and a.shape in ((), (1,), (1, 1))):
         raise ValueError(f"actions must have shape ({num_envs}, 1) or ({num_envs},), got {a.shape}")
-    a = np.ascontiguousarray(a.reshape(num_envs))
-    if not np.all(np.isfinite(a)):
-        bad = int(np.flatnonzero(~np.isfinite(a))[0])
-        raise ValueError(f"action of env {bad} is {a[bad]}: actions must be finite")
-    return a
+    return np.ascontiguousarray(a.reshape(num_envs))
 
 
 def _seeds(seed: int | list[int] | None, num_envs: int) -> np.ndarray | None:
@@ -136,6 +142,7 @@ class DrivelineVectorEnv(VectorEnv):
         self.render_mode = None
         self.observation_names: list[str] = self.spec_dict["observation"]["names"]
         self.info_names: list[str] = self.spec_dict["info_fields"]
+        self._mask_names = ["_" + name for name in self.info_names]
         self._all = np.ones(self.num_envs, dtype=bool)
 
     @property
@@ -176,10 +183,10 @@ class DrivelineVectorEnv(VectorEnv):
         return obs, reward, terminated, truncated, infos
 
     def _infos(self, info: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for k, name in enumerate(self.info_names):
-            out[name] = info[:, k]
-            out["_" + name] = mask
+        # Columns as views of the step's info array; a dict built whole (a third of the time of
+        # a loop setting both keys of each field).
+        out: dict[str, Any] = dict.fromkeys(self._mask_names, mask)
+        out.update(zip(self.info_names, info.T, strict=True))
         return out
 
     def get_state(self) -> bytes:
