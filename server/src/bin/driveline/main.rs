@@ -68,9 +68,8 @@ struct ServeArgs {
     /// shared by all batches (default: all cores).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
-    /// Threads of the async runtime that moves the calls' bytes and steps batches of up to
-    /// 2048 instances inline (default: half the cores, at least one; see the README's
-    /// performance notes).
+    /// Threads of the async runtime that moves the calls' bytes and runs short steps inline
+    /// (default: half the cores, at least one; see the README's performance notes).
     #[arg(long, value_name = "N")]
     io_threads: Option<usize>,
     /// Largest request or response message in MiB.
