@@ -345,6 +345,11 @@ impl BatchEnv {
         self.channels.len()
     }
 
+    /// Integration substeps per control period.
+    pub fn substeps_per_period(&self) -> usize {
+        self.sub.n
+    }
+
     /// Observation channels (names, units, bounds).
     pub fn channels(&self) -> &[Channel] {
         &self.channels

@@ -71,8 +71,7 @@ const INLINE_STEP_WORK: usize = 2048 * 10;
 
 /// Whether `env`'s steps are short enough to run on the async worker (see [`INLINE_STEP_WORK`]).
 fn steps_inline(env: &BatchEnv) -> bool {
-    let cfg = env.config();
-    env.num_envs().saturating_mul(crate::integrator::substeps(cfg.control_period, cfg.substep)) <= INLINE_STEP_WORK
+    env.num_envs().saturating_mul(env.substeps_per_period()) <= INLINE_STEP_WORK
 }
 
 /// One step of a batch, on the blocking pool unless it is short.
