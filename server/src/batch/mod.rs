@@ -616,7 +616,6 @@ impl Job<'_> {
                 stepped = self.step_lanes_by_mode(ctx, i);
             }
             let inst = &mut self.inst[i];
-            let obs = &mut self.obs[i * d..(i + 1) * d];
             let last = &mut self.last[i * d..(i + 1) * d];
             let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
             // The plant state is loaded and stored only where this loop changes it (the lanes
@@ -626,7 +625,6 @@ impl Job<'_> {
                 // Next-step autoreset: this step resets the instance and ignores its action.
                 reset_instance(ctx, inst, &mut x, None, last);
                 store_state(self.state, i, &x);
-                obs.copy_from_slice(last);
                 info.fill(0.0);
                 self.rew[i] = 0.0;
                 self.term[i] = false;
@@ -662,9 +660,10 @@ impl Job<'_> {
                 } else {
                     inst.ended = ended;
                 }
-                obs.copy_from_slice(last);
             }
         }
+        // Every instance's observation is its last one (one copy: per instance it was a call).
+        self.obs.copy_from_slice(self.last);
     }
 }
 
