@@ -65,11 +65,12 @@ def as_actions(actions: Any, num_envs: int) -> np.ndarray:
     """Validates a batch of actions: shape (num_envs,) or (num_envs, 1), numbers. Non-finite
     values are the engine's to reject (the in-process batch and the server both raise before
     changing anything, with the same message)."""
+    shapes = ((num_envs,), (num_envs, 1))
     # The common case, a policy's float32 array of the right shape: no copy, no conversion.
     if (
         type(actions) is np.ndarray
         and actions.dtype == np.float32
-        and actions.shape in ((num_envs,), (num_envs, 1))
+        and actions.shape in shapes
         and actions.flags.c_contiguous
     ):
         return actions.reshape(num_envs)
@@ -77,7 +78,7 @@ def as_actions(actions: Any, num_envs: int) -> np.ndarray:
         a = np.asarray(actions, dtype=np.float32)
     except (TypeError, ValueError) as e:
         raise ValueError(f"actions must be numbers, got {type(actions).__name__}: {e}") from None
-    if a.shape not in ((num_envs,), (num_envs, 1)) and not (num_envs == 1 and a.shape in ((), (1,), (1, 1))):
+    if a.shape not in shapes and not (num_envs == 1 and a.shape in ((), (1,), (1, 1))):
         raise ValueError(f"actions must have shape ({num_envs}, 1) or ({num_envs},), got {a.shape}")
     return np.ascontiguousarray(a.reshape(num_envs))
 
