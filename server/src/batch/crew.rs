@@ -25,7 +25,9 @@ const JOIN_SPIN: Duration = Duration::from_micros(100);
 /// Runs `work` on the calling thread and on up to `helpers` of `pool`'s threads together (each
 /// `work` call takes jobs no other has taken, and returns when none are left); returns when
 /// every thread that took part has returned. A panic in a helper's `work` is resumed here.
-pub(super) fn run(pool: &rayon::ThreadPool, helpers: usize, warm: Option<&mut Warm>, work: &(dyn Fn() + Sync)) {
+/// `work`'s argument is the thread's seat, the same for a thread every step: 0 for the caller,
+/// `1 + i` for the pool's thread `i`.
+pub(super) fn run(pool: &rayon::ThreadPool, helpers: usize, warm: Option<&mut Warm>, work: &(dyn Fn(usize) + Sync)) {
     let offer = Arc::new(Offer::new(work));
     let keep = warm.as_ref().is_some_and(|w| w.recent());
     if let Some(w) = &warm {
@@ -38,7 +40,7 @@ pub(super) fn run(pool: &rayon::ThreadPool, helpers: usize, warm: Option<&mut Wa
     }
     {
         let _closing = Closing(&offer);
-        work();
+        work(0);
     }
     if let Some(w) = warm {
         w.end(pool, helpers, keep);
@@ -47,7 +49,7 @@ pub(super) fn run(pool: &rayon::ThreadPool, helpers: usize, warm: Option<&mut Wa
 }
 
 /// `work` with its lifetime erased, so that `'static` helper tasks can hold it.
-struct Erased(*const (dyn Fn() + Sync + 'static));
+struct Erased(*const (dyn Fn(usize) + Sync + 'static));
 
 // SAFETY: the pointee is `Sync`; it is only called through `Offer::help`, while the caller keeps
 // it alive (see there).
@@ -66,10 +68,11 @@ struct Offer {
 }
 
 impl Offer {
-    fn new(work: &(dyn Fn() + Sync)) -> Self {
+    fn new(work: &(dyn Fn(usize) + Sync)) -> Self {
         // SAFETY: only the lifetime changes; `Closing` keeps `work` borrowed until no helper can
         // call it any more.
-        let work = unsafe { std::mem::transmute::<*const (dyn Fn() + Sync + '_), *const (dyn Fn() + Sync)>(work) };
+        let work =
+            unsafe { std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), *const (dyn Fn(usize) + Sync)>(work) };
         Self {
             work: Erased(work),
             caller: std::thread::current(),
@@ -88,7 +91,8 @@ impl Offer {
             // SAFETY: the offer is open and claimed, so the caller's borrow of `work` lasts until
             // the claim is released below.
             let work = unsafe { &*self.work.0 };
-            if let Err(p) = catch_unwind(AssertUnwindSafe(work)) {
+            let seat = 1 + rayon::current_thread_index().unwrap_or(0);
+            if let Err(p) = catch_unwind(AssertUnwindSafe(|| work(seat))) {
                 *self.panic.lock().unwrap_or_else(PoisonError::into_inner) = Some(p);
             }
         }
@@ -287,7 +291,7 @@ mod tests {
     #[test]
     fn caller_and_helper_share_the_jobs() {
         let (pool, jobs) = (pool(), Jobs::new(200));
-        run(&pool, 1, None, &|| jobs.drain(Duration::from_micros(200)));
+        run(&pool, 1, None, &|_| jobs.drain(Duration::from_micros(200)));
         let (all, own) = jobs.counts();
         assert_eq!(all, 200, "every job ran once");
         assert!(own < 200, "the helper took part ({own} of 200 by the caller)");
@@ -301,7 +305,7 @@ mod tests {
             let _ = blocked.recv();
         });
         let jobs = Jobs::new(20);
-        let work = || jobs.drain(Duration::from_micros(100));
+        let work = |_| jobs.drain(Duration::from_micros(100));
         let start = Instant::now();
         run(&pool, 1, None, &work);
         assert!(start.elapsed() < Duration::from_secs(5), "the caller did not wait for the busy helper");
@@ -313,12 +317,14 @@ mod tests {
     }
 
     #[test]
-    fn a_helpers_panic_reaches_the_caller() {
+    fn a_helpers_panic_reaches_the_caller_and_each_thread_has_its_seat() {
         let pool = pool();
         let caller = std::thread::current().id();
         let joined = AtomicBool::new(false);
-        let work = || {
-            if std::thread::current().id() == caller {
+        let work = |seat: usize| {
+            let on_caller = std::thread::current().id() == caller;
+            assert_eq!(seat, if on_caller { 0 } else { 1 }, "the caller sits at 0, the pool's one thread at 1");
+            if on_caller {
                 // Wait for the helper, so that it gets to the work.
                 let start = Instant::now();
                 while !joined.load(Ordering::Acquire) && start.elapsed() < Duration::from_secs(10) {
@@ -333,7 +339,7 @@ mod tests {
         assert_eq!(err.downcast_ref::<&str>(), Some(&"helper failed"));
         // The pool survives its helper's panic.
         let jobs = Jobs::new(10);
-        run(&pool, 1, None, &|| jobs.drain(Duration::ZERO));
+        run(&pool, 1, None, &|_| jobs.drain(Duration::ZERO));
         assert_eq!(jobs.counts().0, 10);
     }
 
@@ -348,7 +354,7 @@ mod tests {
         let mut w = Warm { spin: Duration::from_secs(2), ..Warm::default() };
         let step = |w: &mut Warm| {
             let jobs = Jobs::new(4);
-            run(&pool, 1, Some(w), &|| jobs.drain(Duration::from_millis(1)));
+            run(&pool, 1, Some(w), &|_| jobs.drain(Duration::from_millis(1)));
             assert_eq!(jobs.counts().0, 4);
         };
         step(&mut w);

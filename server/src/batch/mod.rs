@@ -18,7 +18,7 @@
 //! Gymnasium seeds sub-environments), its scenario and clocks, so results are bit-identical for
 //! any thread count and any split. Stepping allocates nothing per instance.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
 use serde_json::Value;
@@ -434,7 +434,7 @@ impl BatchEnv {
         // Jobs of whole blocks, none for small batches.
         let blocks = n.div_ceil(LANES);
         let parallel = self.pool.is_some() && n >= MIN_PARALLEL;
-        let sizes = if parallel { guided_sizes(blocks, self.threads) } else { vec![blocks] };
+        let (sizes, homes) = if parallel { home_jobs(blocks, self.threads) } else { (vec![blocks], vec![1]) };
         let (mut final_obs, mut final_mask) = match out.final_obs {
             Some((o, m)) => (Some(o), Some(m)),
             None => (None, None),
@@ -466,7 +466,7 @@ impl BatchEnv {
             first = end;
         }
         match (&self.pool, parallel) {
-            (Some(pool), true) => run_jobs(pool, self.threads - 1, self.warm.as_mut(), jobs, &ctx),
+            (Some(pool), true) => run_jobs(pool, self.threads - 1, self.warm.as_mut(), jobs, &homes, &ctx),
             _ => jobs.iter_mut().for_each(|job| job.run(&ctx)),
         }
         Ok(())
@@ -478,21 +478,62 @@ impl BatchEnv {
     }
 }
 
-/// Block counts of a parallel step's jobs, largest first (guided self-scheduling): each takes a
-/// `1/t` share of the blocks left, down to single blocks, so the threads finish within about one
-/// block of each other with few small jobs (7 jobs for 1024 instances on 2 threads). Small jobs
-/// cost more per instance than their size: a job sorts its own instances into lane groups by
-/// spring mode, and a few instances spread over several modes fill vectors of mixed modes, which
-/// pay one propagator pass per mode (a `1/(2t)` share gave 15 jobs, a third of them one block).
-fn guided_sizes(blocks: usize, threads: usize) -> Vec<usize> {
-    let mut sizes = Vec::new();
-    let mut left = blocks;
-    while left > 0 {
-        let b = (left / threads.max(1)).max(1);
-        sizes.push(b);
-        left -= b;
+/// Block counts of a parallel step's jobs, and how many of them each thread's home range holds.
+/// Each of the `t` threads has a home range, `1/t` of the blocks and the same every step: it takes
+/// that range's jobs from the front, then the other ranges' from their backs (see [`run_jobs`]).
+/// Three quarters of a range is its first job; the rest halves down to single blocks, which the
+/// others take when its owner falls behind. So an instance is stepped on the same core step after
+/// step (but for a few blocks where two threads meet) and its state stays in that core's cache:
+/// with jobs taken in turn by whichever thread came first (guided self-scheduling), the small jobs
+/// changed threads between steps, and on the no-op model a one-block job took 1–1.7 µs against
+/// 0.17 µs a block in the large ones (its instances' lines fetched from the other core's cache,
+/// the step of 1024 instances 13.9 µs against 10.4 with home ranges). Small jobs cost more per
+/// instance anyway: a job sorts its own instances into lane groups by spring mode, and a few
+/// instances spread over several modes fill vectors of mixed modes, one propagator pass per mode.
+fn home_jobs(blocks: usize, threads: usize) -> (Vec<usize>, Vec<usize>) {
+    let t = threads.clamp(1, blocks.max(1));
+    let (mut sizes, mut homes) = (Vec::new(), Vec::with_capacity(t));
+    for r in 0..t {
+        let jobs = sizes.len();
+        let own = blocks * (r + 1) / t - blocks * r / t;
+        let first = own - own / 4;
+        sizes.push(first);
+        let mut left = own - first;
+        while left > 0 {
+            let b = (left / 2).max(1);
+            sizes.push(b);
+            left -= b;
+        }
+        homes.push(sizes.len() - jobs);
     }
-    sizes
+    (sizes, homes)
+}
+
+/// The jobs of one home range no thread has taken: job indices `[front, back)` in one word, so
+/// that its owner (taking from the front) and the others (from the back) never take the same one.
+struct Claims(AtomicU64);
+
+impl Claims {
+    fn new(front: usize, back: usize) -> Self {
+        Self(AtomicU64::new(front as u64 | (back as u64) << 32))
+    }
+
+    /// Takes the job at the front (or the back), if one is left.
+    fn take(&self, front: bool) -> Option<usize> {
+        let mut now = self.0.load(Ordering::Relaxed);
+        loop {
+            let (f, b) = (now & u64::from(u32::MAX), now >> 32);
+            if f >= b {
+                return None;
+            }
+            let (next, job) = if front { (now + 1, f) } else { (now - (1 << 32), b - 1) };
+            // The jobs' data is behind their mutexes and the crew's join: a claim orders nothing.
+            match self.0.compare_exchange_weak(now, next, Ordering::Relaxed, Ordering::Relaxed) {
+                Ok(_) => return Some(job as usize),
+                Err(seen) => now = seen,
+            }
+        }
+    }
 }
 
 /// The first `k` elements of `*s`, leaving the rest in `*s`.
@@ -503,8 +544,10 @@ fn split<'a, T>(s: &mut &'a mut [T], k: usize) -> &'a mut [T] {
     head
 }
 
-/// Runs `jobs` on the calling thread and up to `helpers` of the pool's threads together, each
-/// thread taking the next job no one has taken (see [`crew`]). A batch of `t` threads uses
+/// Runs `jobs` on the calling thread and up to `helpers` of the pool's threads together (see
+/// [`crew`]): `homes[r]` jobs in turn make up home range `r` ([`home_jobs`]); the caller's is the
+/// first, a helper's is set by its seat in the pool, and each thread, after its own range, takes
+/// what is left of the others'. A batch of `t` threads uses
 /// `t − 1` helpers: its whole own pool, or part of a shared one (where other batches' callers
 /// work alongside).
 ///
@@ -517,14 +560,25 @@ fn run_jobs(
     helpers: usize,
     warm: Option<&mut crew::Warm>,
     jobs: Vec<Job<'_>>,
+    homes: &[usize],
     ctx: &Ctx<'_>,
 ) {
-    let next = AtomicUsize::new(0);
     let helpers = helpers.min(jobs.len().saturating_sub(1));
     let jobs: Vec<Mutex<Job<'_>>> = jobs.into_iter().map(Mutex::new).collect();
-    let drain = || {
-        while let Some(job) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
-            job.lock().unwrap_or_else(PoisonError::into_inner).run(ctx);
+    let claims: Vec<Claims> = homes
+        .iter()
+        .scan(0, |front, &k| {
+            *front += k;
+            Some(Claims::new(*front - k, *front))
+        })
+        .collect();
+    let r = claims.len();
+    let drain = |seat: usize| {
+        let home = if seat == 0 || r == 1 { 0 } else { 1 + (seat - 1) % (r - 1) };
+        for (k, range) in (0..r).map(|d| (d, &claims[(home + d) % r])) {
+            while let Some(j) = range.take(k == 0) {
+                jobs[j].lock().unwrap_or_else(PoisonError::into_inner).run(ctx);
+            }
         }
     };
     crew::run(pool, helpers, warm, &drain);

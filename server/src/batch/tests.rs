@@ -573,17 +573,49 @@ fn step_writes_every_output_element() {
 }
 
 #[test]
-fn guided_jobs_cover_the_blocks_largest_first() {
-    for (blocks, threads) in [(8, 2), (64, 2), (256, 2), (65_536, 2), (100, 3), (1, 2)] {
-        let sizes = super::guided_sizes(blocks, threads);
+fn home_ranges_cover_the_blocks_with_a_large_first_job_and_single_blocks_last() {
+    for (blocks, threads) in [(8, 2), (64, 2), (256, 2), (65_536, 2), (100, 3), (1, 2), (3, 4)] {
+        let (sizes, homes) = super::home_jobs(blocks, threads);
         assert_eq!(sizes.iter().sum::<usize>(), blocks);
-        assert!(sizes.windows(2).all(|w| w[0] >= w[1]), "{sizes:?}");
-        assert_eq!(*sizes.last().unwrap(), 1, "{sizes:?}");
+        assert_eq!(homes.iter().sum::<usize>(), sizes.len());
+        assert_eq!(homes.len(), threads.min(blocks), "one range a thread (no empty ones)");
+        let mut jobs = sizes.as_slice();
+        let mut owns = Vec::new();
+        for &k in &homes {
+            let (range, rest) = jobs.split_at(k);
+            jobs = rest;
+            owns.push(range.iter().sum::<usize>());
+            assert!(range.windows(2).all(|w| w[0] >= w[1]), "{range:?}");
+            assert!(4 * range[0] >= 3 * owns.last().unwrap(), "{range:?}");
+            assert_eq!(*range.last().unwrap(), if range.len() > 1 { 1 } else { range[0] }, "{range:?}");
+        }
+        // Ranges of equal size but for one block.
+        assert!(owns.iter().max().unwrap() - owns.iter().min().unwrap() <= 1, "{owns:?}");
         // A few dozen jobs at most: scheduling stays small against the work.
-        assert!(sizes.len() <= 2 * threads + 4 * threads * (blocks as f64).log2().ceil() as usize, "{sizes:?}");
+        assert!(sizes.len() <= threads * (2 + (blocks as f64).log2().ceil() as usize), "{sizes:?}");
     }
-    assert_eq!(super::guided_sizes(64, 2), [32, 16, 8, 4, 2, 1, 1]);
-    assert_eq!(super::guided_sizes(100, 3), [33, 22, 15, 10, 6, 4, 3, 2, 1, 1, 1, 1, 1]);
+    assert_eq!(super::home_jobs(64, 2), (vec![24, 4, 2, 1, 1, 24, 4, 2, 1, 1], vec![5, 5]));
+}
+
+#[test]
+fn claims_give_each_job_once_from_both_ends() {
+    let claims = super::Claims::new(3, 9);
+    assert_eq!(claims.take(true), Some(3));
+    assert_eq!(claims.take(false), Some(8));
+    assert_eq!(claims.take(false), Some(7));
+    // Two threads taking from opposite ends at once: every job once, the owner's in order.
+    let claims = super::Claims::new(0, 100_000);
+    let (front, back) = std::thread::scope(|s| {
+        let take = |front: bool| std::iter::from_fn(|| claims.take(front)).collect::<Vec<_>>();
+        let f = s.spawn(move || take(true));
+        let b = s.spawn(move || take(false));
+        (f.join().unwrap(), b.join().unwrap())
+    });
+    assert!(front.windows(2).all(|w| w[0] < w[1]) && back.windows(2).all(|w| w[0] > w[1]));
+    let mut all: Vec<usize> = front.into_iter().chain(back).collect();
+    all.sort_unstable();
+    assert_eq!(all, (0..100_000).collect::<Vec<_>>());
+    assert_eq!(claims.take(true), None);
 }
 
 /// Every output of `steps` steps of random actions, as bits.
