@@ -18,6 +18,7 @@
 //! Gymnasium seeds sub-environments), its scenario and clocks, so results are bit-identical for
 //! any thread count and any split. Stepping allocates nothing per instance.
 
+use std::ops::Range;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
@@ -434,7 +435,7 @@ impl BatchEnv {
         // Jobs of whole blocks, none for small batches.
         let blocks = n.div_ceil(LANES);
         let parallel = self.pool.is_some() && n >= MIN_PARALLEL;
-        let (sizes, homes) = if parallel { home_jobs(blocks, self.threads) } else { (vec![blocks], vec![1]) };
+        let (sizes, homes) = if parallel { home_jobs(blocks, self.threads) } else { (vec![blocks], Vec::new()) };
         let (mut final_obs, mut final_mask) = match out.final_obs {
             Some((o, m)) => (Some(o), Some(m)),
             None => (None, None),
@@ -478,7 +479,8 @@ impl BatchEnv {
     }
 }
 
-/// Block counts of a parallel step's jobs, and how many of them each thread's home range holds.
+/// Block counts of a parallel step's jobs, and the jobs (indices into them) of each thread's home
+/// range.
 /// Each of the `t` threads has a home range, `1/t` of the blocks and the same every step: it takes
 /// that range's jobs from the front, then the other ranges' from their backs (see [`run_jobs`]).
 /// Three quarters of a range is its first job; the rest halves down to single blocks, which the
@@ -490,7 +492,7 @@ impl BatchEnv {
 /// the step of 1024 instances 13.9 µs against 10.4 with home ranges). Small jobs cost more per
 /// instance anyway: a job sorts its own instances into lane groups by spring mode, and a few
 /// instances spread over several modes fill vectors of mixed modes, one propagator pass per mode.
-fn home_jobs(blocks: usize, threads: usize) -> (Vec<usize>, Vec<usize>) {
+fn home_jobs(blocks: usize, threads: usize) -> (Vec<usize>, Vec<Range<usize>>) {
     let t = threads.clamp(1, blocks.max(1));
     let (mut sizes, mut homes) = (Vec::new(), Vec::with_capacity(t));
     for r in 0..t {
@@ -504,7 +506,7 @@ fn home_jobs(blocks: usize, threads: usize) -> (Vec<usize>, Vec<usize>) {
             sizes.push(b);
             left -= b;
         }
-        homes.push(sizes.len() - jobs);
+        homes.push(jobs..sizes.len());
     }
     (sizes, homes)
 }
@@ -545,7 +547,7 @@ fn split<'a, T>(s: &mut &'a mut [T], k: usize) -> &'a mut [T] {
 }
 
 /// Runs `jobs` on the calling thread and up to `helpers` of the pool's threads together (see
-/// [`crew`]): `homes[r]` jobs in turn make up home range `r` ([`home_jobs`]); the caller's is the
+/// [`crew`]): `homes[r]` are the jobs of home range `r` ([`home_jobs`]); the caller's is the
 /// first, a helper's is set by its seat in the pool, and each thread, after its own range, takes
 /// what is left of the others'. A batch of `t` threads uses
 /// `t − 1` helpers: its whole own pool, or part of a shared one (where other batches' callers
@@ -560,18 +562,12 @@ fn run_jobs(
     helpers: usize,
     warm: Option<&mut crew::Warm>,
     jobs: Vec<Job<'_>>,
-    homes: &[usize],
+    homes: &[Range<usize>],
     ctx: &Ctx<'_>,
 ) {
     let helpers = helpers.min(jobs.len().saturating_sub(1));
     let jobs: Vec<Mutex<Job<'_>>> = jobs.into_iter().map(Mutex::new).collect();
-    let claims: Vec<Claims> = homes
-        .iter()
-        .scan(0, |front, &k| {
-            *front += k;
-            Some(Claims::new(*front - k, *front))
-        })
-        .collect();
+    let claims: Vec<Claims> = homes.iter().map(|h| Claims::new(h.start, h.end)).collect();
     let r = claims.len();
     let drain = |seat: usize| {
         let home = if seat == 0 || r == 1 { 0 } else { 1 + (seat - 1) % (r - 1) };

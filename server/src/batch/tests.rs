@@ -577,13 +577,15 @@ fn home_ranges_cover_the_blocks_with_a_large_first_job_and_single_blocks_last() 
     for (blocks, threads) in [(8, 2), (64, 2), (256, 2), (65_536, 2), (100, 3), (1, 2), (3, 4)] {
         let (sizes, homes) = super::home_jobs(blocks, threads);
         assert_eq!(sizes.iter().sum::<usize>(), blocks);
-        assert_eq!(homes.iter().sum::<usize>(), sizes.len());
         assert_eq!(homes.len(), threads.min(blocks), "one range a thread (no empty ones)");
-        let mut jobs = sizes.as_slice();
+        // The ranges tile the jobs in order.
+        assert_eq!(homes.first().unwrap().start, 0);
+        assert_eq!(homes.last().unwrap().end, sizes.len());
+        assert!(homes.windows(2).all(|w| w[0].end == w[1].start), "{homes:?}");
         let mut owns = Vec::new();
-        for &k in &homes {
-            let (range, rest) = jobs.split_at(k);
-            jobs = rest;
+        for home in &homes {
+            let range = &sizes[home.clone()];
+            assert!(!range.is_empty(), "{homes:?}");
             owns.push(range.iter().sum::<usize>());
             assert!(range.windows(2).all(|w| w[0] >= w[1]), "{range:?}");
             assert!(4 * range[0] >= 3 * owns.last().unwrap(), "{range:?}");
@@ -594,7 +596,7 @@ fn home_ranges_cover_the_blocks_with_a_large_first_job_and_single_blocks_last() 
         // A few dozen jobs at most: scheduling stays small against the work.
         assert!(sizes.len() <= threads * (2 + (blocks as f64).log2().ceil() as usize), "{sizes:?}");
     }
-    assert_eq!(super::home_jobs(64, 2), (vec![24, 4, 2, 1, 1, 24, 4, 2, 1, 1], vec![5, 5]));
+    assert_eq!(super::home_jobs(64, 2), (vec![24, 4, 2, 1, 1, 24, 4, 2, 1, 1], vec![0..5, 5..10]));
 }
 
 #[test]
