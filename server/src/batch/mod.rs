@@ -663,7 +663,7 @@ impl Job<'_> {
         let mut stepped = [None; WINDOW];
         for i in 0..self.inst.len() {
             if ctx.lanes && i % WINDOW == 0 {
-                stepped = self.step_lanes_by_mode(ctx, i);
+                self.step_lanes_by_mode(ctx, i, &mut stepped);
             }
             let inst = &mut self.inst[i];
             let last = &mut self.last[i * d..(i + 1) * d];
@@ -722,9 +722,10 @@ impl Job<'_> {
     /// the spring mode they start the period in: a lane vector takes one pass of the propagator
     /// per mode among its lanes, and which instances share one does not change their bits.
     /// Writes each one's state, observation and info as [`step_instance`] does; returns their
-    /// results (`None`: stepped one at a time by the caller).
+    /// results into `out` (`None`: stepped one at a time by the caller; written in place, as the
+    /// window's results returned by value were a 4 KB `memcpy`).
     #[inline(always)]
-    fn step_lanes_by_mode(&mut self, ctx: &Ctx<'_>, w0: usize) -> [Option<(f64, bool, bool)>; WINDOW] {
+    fn step_lanes_by_mode(&mut self, ctx: &Ctx<'_>, w0: usize, out: &mut [Option<(f64, bool, bool)>; WINDOW]) {
         let model = ctx.shared.model();
         let w1 = (w0 + WINDOW).min(self.inst.len());
         // Lanes need a pedal: a restored snapshot may hold other scenarios, stepped one at a time.
@@ -740,14 +741,13 @@ impl Job<'_> {
         }
         let mut order = [0; WINDOW];
         let n = by_key(&keys, &mut order);
-        let mut out = [None; WINDOW];
+        out.fill(None);
         for group in order[..n].chunks(W) {
             // Fewer lanes than the vector's cost: stepped one at a time by the caller.
             if group.len() >= MIN_LANES {
-                self.step_group(ctx, w0, group, &mut out);
+                self.step_group(ctx, w0, group, out);
             }
         }
-        out
     }
 
     /// Steps the instances `w0 + group[l]` as lanes, writing their results into `out[group[l]]`.

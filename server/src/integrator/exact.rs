@@ -79,10 +79,18 @@ impl ModePropagator {
     /// vectorises across rows; this one runs row by row, so that it vectorises across lanes.
     #[inline(always)]
     pub fn apply_to<T: Real>(&self, drag: f64, x: &[T; NX], te: T) -> [T; NX] {
+        let mut pred = [T::splat(0.0); NX];
+        self.apply_into(drag, x, te, &mut pred);
+        pred
+    }
+
+    /// [`ModePropagator::apply_to`] into `pred`, which the lanes' substep passes as their state
+    /// (a result built over a copy of `x` and moved out cost two copies of the state a pass).
+    #[inline(always)]
+    pub fn apply_into<T: Real>(&self, drag: f64, x: &[T; NX], te: T, pred: &mut [T; NX]) {
         let w = idx::WHEEL_SPEED;
         let c = T::splat;
         let tl0 = c(drag) * x[w] * x[w].abs();
-        let mut pred = *x;
         #[allow(clippy::needless_range_loop)]
         for r in 0..NX {
             let mut acc = c(self.gc[r]) + c(self.gb[r]) * te - c(self.gd[r]) * tl0;
@@ -97,7 +105,6 @@ impl ModePropagator {
         for r in 0..NX {
             pred[r] = k * c(self.gd[r]) + pred[r];
         }
-        pred
     }
 }
 
@@ -702,18 +709,22 @@ impl PiecewiseExact {
     /// gets the bits it gets alone.
     #[inline(always)]
     pub fn substep_lanes(&self, x: &mut [F; NX], te: F) {
+        // The passes write the end `y` over the lanes' state from a copy `x` of the start: one
+        // copy of the state a substep (ending in a second array copied back took two, each a
+        // `memcpy` call).
+        let start = *x;
+        let (x, y) = (&start, x);
         let drag = self.model.drag_coefficient();
         let (clutch, backlash) = (&self.model.clutch, &self.model.backlash);
         let codes = [clutch.region_code(x[idx::CLUTCH_TWIST]), backlash.region_code(x[idx::BACKLASH_TWIST])];
         let mode = F::splat(3.0) * codes[0] + codes[1];
-        let mut y = *x;
         let mut slow = M::NONE;
         let mut left = M::ALL;
         while let Some(l) = left.first() {
             let m = mode.0[l];
             let these = mode.eq(F::splat(m));
             match &self.table[m as usize] {
-                Some(p) if these.all() => y = p.apply_to(drag, x, te),
+                Some(p) if these.all() => p.apply_into(drag, x, te, y),
                 Some(p) => {
                     let z = p.apply_to(drag, x, te);
                     for (y, z) in y.iter_mut().zip(z) {
@@ -733,7 +744,7 @@ impl PiecewiseExact {
             for (element, code) in Element::BOTH.into_iter().zip(codes) {
                 let SpringLaw::TwoStage { alpha, .. } = *self.law(element) else { continue };
                 let i = element.twist_index();
-                let (r0, r1) = (self.twist_rate_of(element, x), self.twist_rate_of(element, &y));
+                let (r0, r1) = (self.twist_rate_of(element, x), self.twist_rate_of(element, y));
                 // The quiet case of `first_exit`: the twist ends in its region, moving monotonically.
                 let quiet = self.law(element).region_code(y[i]).eq(code) & (r0 * r1).ge(F::splat(0.0));
                 if quiet.all() {
@@ -749,10 +760,8 @@ impl PiecewiseExact {
                 slow = slow | !(quiet | (below & above));
             }
         }
-        let x0 = *x;
-        *x = y;
         if slow.any() {
-            self.substep_lanes_slow(&x0, x, te, slow);
+            self.substep_lanes_slow(x, y, te, slow);
         }
     }
 
