@@ -148,6 +148,25 @@ def grpc_figures(t: float) -> dict[str, float]:
             s.wait(timeout=10)
 
 
+def cpu_model() -> str:
+    """The CPU's model name (`/proc/cpuinfo` on Linux): the host changes between runs, and the
+    vector units behind a figure differ between CPU families (AVX-512 is one 512-bit pass on some,
+    two 256-bit ones on others)."""
+    fields = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        pass
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    if "cpu family" in fields and "model" in fields:
+        # A VM may show only the vendor's line name; family and model tell the generation.
+        name += f" (family {fields['cpu family']}, model {fields['model']})"
+    return name
+
+
 def machine_scaling() -> float:
     """Throughput of 2 compute-bound processes against 1 (a scalar pure-Python loop, no memory
     traffic, best of 3): the ceiling this machine's second core gives any workload."""
@@ -329,9 +348,7 @@ def main() -> int:
             frac <= 0.05,
         )
 
-    machine = (
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    )
+    machine = f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     lines = [
         "# Performance",
         "",
