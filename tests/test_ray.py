@@ -101,11 +101,12 @@ def test_rllib_env_runners_each_on_their_own_server(make_server) -> None:
         ray.shutdown()
 
 
-def test_local_start_is_retried_once_when_ray_misses_a_startup_wait(monkeypatch) -> None:
-    # Ray's fixed 30 s startup waits cannot be provoked on purpose: the retry is checked
-    # against ray.init raising that error once (then anything else is passed on).
+def test_local_start_is_retried_when_ray_misses_a_startup_wait(monkeypatch) -> None:
+    # Ray's fixed 30 s startup waits cannot be provoked on purpose: the retries are checked
+    # against ray.init raising that error (then anything else is passed on).
     calls = []
-    failures = [Exception("The current node timed out during startup. This could happen ..."), None]
+    timeout = "The current node timed out during startup. This could happen ..."
+    failures = [Exception(timeout), None]
 
     def flaky_init(**kwargs):
         calls.append(kwargs)
@@ -115,12 +116,25 @@ def test_local_start_is_retried_once_when_ray_misses_a_startup_wait(monkeypatch)
 
     monkeypatch.setattr(ray, "init", flaky_init)
     monkeypatch.setattr(ray, "shutdown", lambda: calls.append("shutdown"))
+    monkeypatch.setattr(ray_utils.time, "sleep", lambda s: calls.append(f"sleep {s:g}"))
     ray_utils.init(num_cpus=1)
-    assert calls == [{"num_cpus": 1}, "shutdown", {"num_cpus": 1}]
-    # The GCS server's port-file wait is retried the same way (seen in CI).
+    assert calls == [{"num_cpus": 1}, "shutdown", "sleep 5", {"num_cpus": 1}]
+    # The GCS server's port-file wait is retried the same way (seen in CI), and twice in a row.
     calls.clear()
-    failures[:] = [RuntimeError("Timed out waiting for file /tmp/ray/session_x/gcs_server_port_y"), None]
+    failures[:] = [
+        RuntimeError("Timed out waiting for file /tmp/ray/session_x/gcs_server_port_y"),
+        Exception(timeout),
+        None,
+    ]
     ray_utils.init(num_cpus=1)
-    assert calls == [{"num_cpus": 1}, "shutdown", {"num_cpus": 1}]
+    assert calls == [{"num_cpus": 1}, "shutdown", "sleep 5", {"num_cpus": 1}, "shutdown", "sleep 10", {"num_cpus": 1}]
+    # A third miss is raised, as is any other failure at once.
+    calls.clear()
+    failures[:] = [Exception(timeout)] * 3
+    with pytest.raises(Exception, match="timed out during startup"):
+        ray_utils.init(num_cpus=1)
+    assert len([c for c in calls if isinstance(c, dict)]) == 3
+    calls.clear()
     with pytest.raises(RuntimeError, match="another failure"):
         ray_utils.init(num_cpus=1)
+    assert calls == [{"num_cpus": 1}]

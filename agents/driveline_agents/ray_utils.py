@@ -10,6 +10,7 @@ order, so a Ray run's output equals the serial run's for the same seeds.
 from __future__ import annotations
 
 import contextlib
+import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -25,19 +26,25 @@ def _ray() -> Any:
 # What ray.init raises when a local process misses one of its fixed startup waits (30 s for the
 # raylet to register, 30 s for the GCS server's port file), which a loaded 2-core machine can.
 _STARTUP_TIMEOUTS = ("timed out during startup", "Timed out waiting for file")
+# Attempts in all, and the pause before each retry [s]: in CI the raylet once missed its wait
+# twice in a row, right after another test's cluster had stopped.
+_ATTEMPTS = 3
+_PAUSE = 5.0
 
 
 def init(**kwargs: Any) -> None:
-    """``ray.init(**kwargs)``, tried once more if the local node does not come up in Ray's fixed
-    startup waits (see ``_STARTUP_TIMEOUTS``)."""
+    """``ray.init(**kwargs)``, tried again (up to ``_ATTEMPTS`` in all, after a pause that grows)
+    if the local node does not come up in Ray's fixed startup waits (see ``_STARTUP_TIMEOUTS``)."""
     ray = _ray()
-    try:
-        ray.init(**kwargs)
-    except Exception as e:
-        if not any(m in str(e) for m in _STARTUP_TIMEOUTS):
-            raise
-        ray.shutdown()
-        ray.init(**kwargs)
+    for attempt in range(1, _ATTEMPTS + 1):
+        try:
+            ray.init(**kwargs)
+            return
+        except Exception as e:
+            if attempt == _ATTEMPTS or not any(m in str(e) for m in _STARTUP_TIMEOUTS):
+                raise
+            ray.shutdown()
+            time.sleep(_PAUSE * attempt)
 
 
 @contextlib.contextmanager
