@@ -33,6 +33,8 @@ pub struct ModePropagator {
     pub gb: State,
     /// `Γ d`: response to one N·m of held drag torque (subtracted).
     pub gd: State,
+    /// `½ Γ d`, the trapezoidal rule's weight (exact: a power of two).
+    half_gd: State,
 }
 
 impl ModePropagator {
@@ -57,26 +59,21 @@ impl ModePropagator {
         let sc = |i: usize| if i < 3 { d } else { 1.0 };
         let phi = Matrix::from_fn(|i, j| e[(i, j)] * sc(i) / sc(j));
         let col = |k: usize| State::from_fn(|i, _| e[(i, k)] * sc(i));
-        Self { phi, gc: col(7), gb: col(8), gd: col(9) }
+        let gd = col(9);
+        Self { phi, gc: col(7), gb: col(8), gd, half_gd: gd * 0.5 }
     }
 
     /// The state after the interval, starting from `x` under held `te`; `drag` is the drag factor
-    /// `½ Cd ρ A rw³`.
+    /// `½ Cd ρ A rw³`. [`ModePropagator::apply_into`] on one instance.
     #[inline(always)]
     pub fn apply(&self, drag: f64, x: &State, te: f64) -> State {
-        let w = idx::WHEEL_SPEED;
-        let tl0 = drag * x[w] * x[w].abs();
-        let mut pred = State::from_fn(|r, _| self.gc[r] + self.gb[r] * te - self.gd[r] * tl0);
-        pred.gemv(1.0, &self.phi, x, 1.0);
-        let tl1 = drag * pred[w] * pred[w].abs();
-        pred.axpy(-0.5 * (tl1 - tl0), &self.gd, 1.0);
-        pred
+        let mut y = [0.0; NX];
+        self.apply_into(drag, &x.data.0[0], te, &mut y);
+        State::from(y)
     }
 
     /// [`ModePropagator::apply`] to a lane vector of states (all in this mode), with its bits
-    /// (`apply_to_lanes_gives_the_bits_of_apply`): each row's terms in column order, as
-    /// nalgebra's gemv adds them. One instance keeps nalgebra's product, which the compiler
-    /// vectorises across rows; this one runs row by row, so that it vectorises across lanes.
+    /// (`apply_to_lanes_gives_the_bits_of_apply`).
     #[inline(always)]
     pub fn apply_to<T: Real>(&self, drag: f64, x: &[T; NX], te: T) -> [T; NX] {
         let mut pred = [T::splat(0.0); NX];
@@ -86,6 +83,13 @@ impl ModePropagator {
 
     /// [`ModePropagator::apply_to`] into `pred`, which the lanes' substep passes as their state
     /// (a result built over a copy of `x` and moved out cost two copies of the state a pass).
+    ///
+    /// The drag's trapezoidal rule is `y = a − ½Γd·(Tl(x) + Tl(p))` with `a = Φx + Γc + Γb·te`
+    /// and the predictor `p = a − Γd·Tl(x)`, of which only the wheel speed is needed. Written so
+    /// that a substep's chain of dependent operations is short: each row's products are summed
+    /// as a tree, and the drag at the start enters only after them (in a loop of substeps the
+    /// next one waits for this one's end; summed in column order after the drag, the pass took
+    /// 1.3× the time on its own).
     #[inline(always)]
     pub fn apply_into<T: Real>(&self, drag: f64, x: &[T; NX], te: T, pred: &mut [T; NX]) {
         let w = idx::WHEEL_SPEED;
@@ -93,17 +97,16 @@ impl ModePropagator {
         let tl0 = c(drag) * x[w] * x[w].abs();
         #[allow(clippy::needless_range_loop)]
         for r in 0..NX {
-            let mut acc = c(self.gc[r]) + c(self.gb[r]) * te - c(self.gd[r]) * tl0;
-            for j in 0..NX {
-                acc = acc + c(self.phi[(r, j)]) * x[j];
-            }
-            pred[r] = acc;
+            let m = |j: usize| c(self.phi[(r, j)]) * x[j];
+            let s = ((m(0) + m(1)) + (m(2) + m(3))) + ((m(4) + m(5)) + m(6));
+            pred[r] = (c(self.gc[r]) + c(self.gb[r]) * te) + s;
         }
-        let tl1 = c(drag) * pred[w] * pred[w].abs();
-        let k = c(-0.5) * (tl1 - tl0);
+        let p = pred[w] - c(self.gd[w]) * tl0;
+        let tl1 = c(drag) * p * p.abs();
         #[allow(clippy::needless_range_loop)]
         for r in 0..NX {
-            pred[r] = k * c(self.gd[r]) + pred[r];
+            let h = c(self.half_gd[r]);
+            pred[r] = (pred[r] - h * tl0) - h * tl1;
         }
     }
 }
