@@ -27,7 +27,7 @@ use thiserror::Error;
 
 use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
 use crate::integrator::{Integrator, PiecewiseExact};
-use crate::lanes::{F, Real, W};
+use crate::lanes::{F, M, Real, W};
 use crate::model::{Driveline, Mode, ModelKind, NX, Outputs, State, idx};
 use crate::rigid::{RigidDriveline, RigidStep};
 use crate::rng::Rng;
@@ -753,7 +753,6 @@ impl Job<'_> {
     /// Steps the instances `w0 + group[l]` as lanes, writing their results into `out[group[l]]`.
     #[inline(always)]
     fn step_group(&mut self, ctx: &Ctx<'_>, w0: usize, group: &[u16], out: &mut [Option<(f64, bool, bool)>]) {
-        let d = ctx.channels.len();
         let k = group.len();
         let ids: [usize; W] = std::array::from_fn(|l| w0 + usize::from(group.get(l).copied().unwrap_or(0)));
         let ids = &ids[..k];
@@ -767,12 +766,80 @@ impl Job<'_> {
         for l in 1..k {
             periods[l] = begin(ctx, &mut self.inst[ids[l]], self.act[ids[l]]);
         }
-        step_lanes(ctx, self.inst, ids, &mut xs, &mut periods);
+        let end = step_lanes(ctx, self.inst, ids, &xs, &mut periods);
+        self.finish_lanes(ctx, w0, ids, &periods, &end, out);
+    }
+}
+
+impl Job<'_> {
+    /// [`finish`] of the lanes `ids` of one group from their vectors `end`: the period's reward,
+    /// info and observation computed as lane vectors (the same arithmetic, [`period_row`] and
+    /// [`tipin_values`]), then written out one instance at a time with its clocks and state.
+    #[inline(always)]
+    fn finish_lanes(
+        &mut self,
+        ctx: &Ctx<'_>,
+        w0: usize,
+        ids: &[usize],
+        ps: &[Period; W],
+        end: &LaneEnd,
+        out: &mut [Option<(f64, bool, bool)>],
+    ) {
+        let (cfg, sub) = (ctx.cfg, ctx.sub);
+        let d = ctx.channels.len();
+        let k = ids.len();
+        let lane = |l: usize| if l < k { l } else { 0 };
+        let (mut cmd, mut prev_cmd, mut applied, mut te0, mut te_now) =
+            ([0.0; W], [0.0; W], [0.0; W], [0.0; W], [0.0; W]);
+        for l in 0..W {
+            let p = &ps[lane(l)];
+            (cmd[l], applied[l], te0[l], te_now[l]) = (p.cmd, p.applied, p.te0, p.te_now);
+            prev_cmd[l] = self.inst[ids[lane(l)]].prev_cmd;
+        }
+        let (cmd, prev_cmd) = (F(cmd), F(prev_cmd));
+        let te = if ctx.comp.is_some() { F(te_now) } else { held_torque(cfg, sub, F(applied), F(te0)) };
+        let x = &end.x;
+        let demand = end.demand.clamp(TORQUE_LIMITS.0, TORQUE_LIMITS.1);
+        let reference = ctx.nominal_rigid.accel_of(end.w_rigid, demand);
+        let (row, reward) = period_row(cfg, sub.period, cmd, prev_cmd, end.sums, end.out, reference, te);
+        let finite = |m: M, v: &F| m & v.finite();
+        let ok = row.iter().chain(x).fold(reward.finite(), finite);
+        let vals = tipin_values(x, end.out.accel, end.out.jerk, demand, reference, cmd);
+        let noisy = cfg.noise.iter().any(|&s| s > 0.0);
+        let clamped: [F; 17] = std::array::from_fn(|c| match ctx.channels.get(c) {
+            Some(ch) if !noisy => vals[c].clamp(ch.low, ch.high),
+            _ => vals[c],
+        });
         for (l, &i) in ids.iter().enumerate() {
-            let obs = &mut self.last[i * d..(i + 1) * d];
+            let inst = &mut self.inst[i];
+            inst.te = te.0[l];
+            inst.t += sub.period;
+            inst.steps += 1;
+            let truncated = inst.steps as usize >= sub.episode_steps;
+            inst.prev_cmd = cmd.0[l];
             let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
-            out[i - w0] = Some(finish(ctx, &mut self.inst[i], &mut xs[l], &periods[l], obs, info));
-            store_state(self.state, i, &xs[l]);
+            if ok.0[l] == 0 {
+                // As `finish`: keep the last observation, flag it, end the episode.
+                info.fill(0.0);
+                info[INFO_LEN - 1] = 1.0;
+                store_state(self.state, i, &State::zeros());
+                out[i - w0] = Some((0.0, true, truncated));
+                continue;
+            }
+            for (v, r) in info.iter_mut().zip(&row) {
+                *v = r.0[l];
+            }
+            let xl = State::from_fn(|v, _| x[v].0[l]);
+            let obs = &mut self.last[i * d..(i + 1) * d];
+            if noisy {
+                observe(ctx, inst, &xl, end.out.accel.0[l], end.out.jerk.0[l], end.demand.0[l], obs);
+            } else {
+                for (o, v) in obs.iter_mut().zip(&clamped) {
+                    *o = v.0[l] as f32;
+                }
+            }
+            store_state(self.state, i, &xl);
+            out[i - w0] = Some((reward.0[l], false, truncated));
         }
     }
 }
@@ -1050,7 +1117,7 @@ fn runs_in_lanes(cfg: &TaskConfig) -> bool {
 /// [`start_outputs`] and [`substeps`] for each): lane `l` is `insts[ids[l]]`; lanes past them
 /// compute a copy of the first.
 #[inline(always)]
-fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [State; W], ps: &mut [Period; W]) {
+fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &[State; W], ps: &mut [Period; W]) -> LaneEnd {
     let k = ids.len();
     let lane = |l: usize| if l < k { l } else { 0 };
     let integ = ctx.shared;
@@ -1116,17 +1183,8 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [St
     let pedal_states = pedal.states();
     for l in 0..k {
         let p = &mut ps[l];
-        (p.demand, p.e_prev, p.j_prev) = (demand.0[l], e_prev.0[l], j_prev.0[l]);
-        (p.e_sq, p.j_sq, p.j_peak) = (e_sq.0[l], j_sq.0[l], j_peak.0[l]);
-        p.end = Outputs {
-            accel: end.accel.0[l],
-            jerk: end.jerk.0[l],
-            vehicle_speed: end.vehicle_speed.0[l],
-            shaft_torque: end.shaft_torque.0[l],
-        };
         insts[ids[l]].w_rigid = w_rigid.0[l];
         insts[ids[l]].pedal_state = pedal_states[l];
-        xs[l] = State::from_fn(|v, _| x[v].0[l]);
         if comp.is_some() {
             let m = &mut insts[ids[l]].comp;
             m.model = State::from_fn(|v, _| xn[v].0[l]);
@@ -1135,6 +1193,18 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &mut [St
             p.te_now = te_now.0[l];
         }
     }
+    LaneEnd { x, demand, w_rigid, sums: [e_sq, j_sq, j_peak], out: end }
+}
+
+/// What [`step_lanes`] leaves for the period's end ([`Job::finish_lanes`]): the lanes' states, the
+/// driver's demand, the rigid reference, the sums of the squared tracking error and jerk and the
+/// jerk's peak, and the outputs at the period's end.
+struct LaneEnd {
+    x: [F; NX],
+    demand: F,
+    w_rigid: F,
+    sums: [F; 3],
+    out: Outputs<F>,
 }
 
 /// A period's end: the actuator's state, the clocks, the reward and info, the observation.
@@ -1149,38 +1219,14 @@ fn finish(
 ) -> (f64, bool, bool) {
     let (cfg, sub) = (ctx.cfg, ctx.sub);
     let (cmd, applied, te0, demand, end) = (p.cmd, p.applied, p.te0, p.demand, p.end);
-    let lag = cfg.lag_tau;
-    let period = sub.period;
-    inst.te = if ctx.comp.is_some() {
-        p.te_now
-    } else if lag > 0.0 {
-        applied + (te0 - applied) * sub.period_decay
-    } else {
-        applied
-    };
-    inst.t += period;
+    inst.te = if ctx.comp.is_some() { p.te_now } else { held_torque(cfg, sub, applied, te0) };
+    inst.t += sub.period;
     inst.steps += 1;
     let truncated = inst.steps as usize >= sub.episode_steps;
-    let torque_rate_sq = (cmd - inst.prev_cmd).powi(2);
+    let prev_cmd = inst.prev_cmd;
     inst.prev_cmd = cmd;
-    let (track_error_sq, jerk_rms_sq) = (p.e_sq / period, p.j_sq / period);
-    let w = cfg.reward_weights;
-    let terms = [-w.track * track_error_sq, -w.jerk * jerk_rms_sq, -w.torque_rate * torque_rate_sq];
-    let row = [
-        track_error_sq,
-        jerk_rms_sq,
-        torque_rate_sq,
-        p.j_peak,
-        terms[0],
-        terms[1],
-        terms[2],
-        end.accel,
-        end.vehicle_speed,
-        reference(inst, inst.t, demand),
-        inst.te,
-        0.0,
-    ];
-    let reward: f64 = terms.iter().sum();
+    let reference = reference(inst, inst.t, demand);
+    let (row, reward) = period_row(cfg, sub.period, cmd, prev_cmd, [p.e_sq, p.j_sq, p.j_peak], end, reference, inst.te);
     let diverged = !x.iter().all(|v| v.is_finite()) || !row.iter().all(|v| v.is_finite()) || !reward.is_finite();
     if diverged {
         // Never hand non-finite values on: keep the last observation, flag it, end the episode.
@@ -1192,6 +1238,61 @@ fn finish(
     info.copy_from_slice(&row);
     observe(ctx, inst, x, end.accel, end.jerk, demand, obs);
     (reward, false, truncated)
+}
+
+/// The engine torque at a period's end without the compensator (lagged, or the command).
+#[inline(always)]
+fn held_torque<T: Real>(cfg: &TaskConfig, sub: &Substeps, applied: T, te0: T) -> T {
+    if cfg.lag_tau > 0.0 { applied + (te0 - applied) * T::splat(sub.period_decay) } else { applied }
+}
+
+/// A period's info row (columns as in [`INFO_FIELDS`]) and reward, from its command and the last
+/// one, its sums (squared tracking error, squared jerk, the jerk's peak), its end's outputs, the
+/// tracking reference and the engine torque at its end; one instance or a lane vector.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn period_row<T: Real>(
+    cfg: &TaskConfig,
+    period: f64,
+    cmd: T,
+    prev_cmd: T,
+    sums: [T; 3],
+    end: Outputs<T>,
+    reference: T,
+    te: T,
+) -> ([T; INFO_LEN], T) {
+    let c = T::splat;
+    let rate = cmd - prev_cmd;
+    let torque_rate_sq = rate * rate;
+    let (track_error_sq, jerk_rms_sq) = (sums[0] / c(period), sums[1] / c(period));
+    let w = cfg.reward_weights;
+    let terms = [c(-w.track) * track_error_sq, c(-w.jerk) * jerk_rms_sq, c(-w.torque_rate) * torque_rate_sq];
+    let row = [
+        track_error_sq,
+        jerk_rms_sq,
+        torque_rate_sq,
+        sums[2],
+        terms[0],
+        terms[1],
+        terms[2],
+        end.accel,
+        end.vehicle_speed,
+        reference,
+        te,
+        c(0.0),
+    ];
+    (row, (terms[0] + terms[1]) + terms[2])
+}
+
+/// The TipIn observation's values before noise and clipping (channels as in
+/// [`crate::tasks::channels`]): the speeds, the vehicle's acceleration and jerk, the driver's
+/// clipped demand and its rigid reference, the last command, then the plant state.
+#[inline(always)]
+fn tipin_values<T: Real>(x: &[T; NX], accel: T, jerk: T, demand: T, rigid_accel: T, prev_cmd: T) -> [T; 17] {
+    let mut vals = [T::splat(0.0); 17];
+    vals[..7].copy_from_slice(&[x[idx::ENGINE_SPEED], x[idx::WHEEL_SPEED], accel, jerk, demand, rigid_accel, prev_cmd]);
+    vals[7..7 + NX].copy_from_slice(x);
+    vals
 }
 
 /// The `noop_model` step: only the episode clock moves (what is left is the framework's cost).
@@ -1216,16 +1317,14 @@ fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64,
         if s > 0.0 { v + s * rng.normal() } else { v }
     };
     let mut vals = [0.0f64; 17];
-    let base = match &inst.scenario {
+    match &inst.scenario {
         Scenario::TipIn(_) => {
-            vals[0] = noisy(0, x[idx::ENGINE_SPEED], &mut inst.rng);
-            vals[1] = noisy(1, x[idx::WHEEL_SPEED], &mut inst.rng);
-            vals[2] = noisy(2, accel, &mut inst.rng);
-            vals[3] = noisy(3, jerk, &mut inst.rng);
-            vals[4] = clip_torque(demand);
-            vals[5] = inst.rigid.accel(inst.w_rigid, vals[4]);
-            vals[6] = inst.prev_cmd;
-            7
+            let demand = clip_torque(demand);
+            let x = &x.data.0[0];
+            vals = tipin_values(x, accel, jerk, demand, inst.rigid.accel(inst.w_rigid, demand), inst.prev_cmd);
+            for (k, v) in vals[..4].iter_mut().enumerate() {
+                *v = noisy(k, *v, &mut inst.rng);
+            }
         }
         Scenario::Speed(p) => {
             vals[0] = noisy(0, x[idx::ENGINE_SPEED], &mut inst.rng);
@@ -1238,12 +1337,8 @@ fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64,
             vals[7] = p.value(t + 1.0);
             vals[8] = clip_torque(p.driver_torque(&ctx.nominal_rigid, t, vals[2]));
             vals[9] = inst.prev_cmd;
-            10
+            vals[10..10 + NX].copy_from_slice(&x.data.0[0]);
         }
-    };
-    let n = ctx.channels.len();
-    for k in base..n {
-        vals[k] = x[k - base];
     }
     for (k, (o, c)) in obs.iter_mut().zip(ctx.channels).enumerate() {
         *o = vals[k].clamp(c.low, c.high) as f32;
