@@ -86,10 +86,10 @@ impl ModePropagator {
     ///
     /// The drag's trapezoidal rule is `y = a − ½Γd·(Tl(x) + Tl(p))` with `a = Φx + Γc + Γb·te`
     /// and the predictor `p = a − Γd·Tl(x)`, of which only the wheel speed is needed. Written so
-    /// that a substep's chain of dependent operations is short: each row's products are summed
-    /// as a tree, and the drag at the start enters only after them (in a loop of substeps the
-    /// next one waits for this one's end; summed in column order after the drag, the pass took
-    /// 1.3× the time on its own).
+    /// that the chain of dependent operations from the wheel speed at the start to the one at
+    /// the end is short (about 8; the next substep waits for it): each row's products are summed
+    /// as a tree, and the drag at the start enters only after them. Summed in column order
+    /// after the start's drag (about 17), a pass took 1.3× the time on its own.
     #[inline(always)]
     pub fn apply_into<T: Real>(&self, drag: f64, x: &[T; NX], te: T, pred: &mut [T; NX]) {
         let w = idx::WHEEL_SPEED;
