@@ -766,7 +766,7 @@ impl Job<'_> {
         for l in 1..k {
             periods[l] = begin(ctx, &mut self.inst[ids[l]], self.act[ids[l]]);
         }
-        let end = step_lanes(ctx, self.inst, ids, &xs, &mut periods);
+        let end = step_lanes(ctx, self.inst, ids, &xs, &periods);
         self.finish_lanes(ctx, w0, ids, &periods, &end, out);
     }
 }
@@ -789,27 +789,17 @@ impl Job<'_> {
         let d = ctx.channels.len();
         let k = ids.len();
         let lane = |l: usize| if l < k { l } else { 0 };
-        let (mut cmd, mut prev_cmd, mut applied, mut te0, mut te_now) =
-            ([0.0; W], [0.0; W], [0.0; W], [0.0; W], [0.0; W]);
-        for l in 0..W {
-            let p = &ps[lane(l)];
-            (cmd[l], applied[l], te0[l], te_now[l]) = (p.cmd, p.applied, p.te0, p.te_now);
-            prev_cmd[l] = self.inst[ids[lane(l)]].prev_cmd;
-        }
-        let (cmd, prev_cmd) = (F(cmd), F(prev_cmd));
-        let te = if ctx.comp.is_some() { F(te_now) } else { held_torque(cfg, sub, F(applied), F(te0)) };
-        let x = &end.x;
+        let cmd = F(std::array::from_fn(|l| ps[lane(l)].cmd));
+        let prev_cmd = F(std::array::from_fn(|l| self.inst[ids[lane(l)]].prev_cmd));
+        let (x, te) = (&end.x, end.te);
         let demand = end.demand.clamp(TORQUE_LIMITS.0, TORQUE_LIMITS.1);
         let reference = ctx.nominal_rigid.accel_of(end.w_rigid, demand);
         let (row, reward) = period_row(cfg, sub.period, cmd, prev_cmd, end.sums, end.out, reference, te);
         let finite = |m: M, v: &F| m & v.finite();
         let ok = row.iter().chain(x).fold(reward.finite(), finite);
         let vals = tipin_values(x, end.out.accel, end.out.jerk, demand, reference, cmd);
-        let noisy = cfg.noise.iter().any(|&s| s > 0.0);
-        let clamped: [F; 17] = std::array::from_fn(|c| match ctx.channels.get(c) {
-            Some(ch) if !noisy => vals[c].clamp(ch.low, ch.high),
-            _ => vals[c],
-        });
+        // A noisy task's observation is drawn per instance by `observe`.
+        let clipped = cfg.noise.iter().all(|&s| s <= 0.0).then(|| clip_to_channels(&vals, ctx.channels));
         for (l, &i) in ids.iter().enumerate() {
             let inst = &mut self.inst[i];
             inst.te = te.0[l];
@@ -819,11 +809,8 @@ impl Job<'_> {
             inst.prev_cmd = cmd.0[l];
             let info = &mut self.info[i * INFO_LEN..(i + 1) * INFO_LEN];
             if ok.0[l] == 0 {
-                // As `finish`: keep the last observation, flag it, end the episode.
-                info.fill(0.0);
-                info[INFO_LEN - 1] = 1.0;
                 store_state(self.state, i, &State::zeros());
-                out[i - w0] = Some((0.0, true, truncated));
+                out[i - w0] = Some(diverged_end(info, truncated));
                 continue;
             }
             for (v, r) in info.iter_mut().zip(&row) {
@@ -831,12 +818,13 @@ impl Job<'_> {
             }
             let xl = State::from_fn(|v, _| x[v].0[l]);
             let obs = &mut self.last[i * d..(i + 1) * d];
-            if noisy {
-                observe(ctx, inst, &xl, end.out.accel.0[l], end.out.jerk.0[l], end.demand.0[l], obs);
-            } else {
-                for (o, v) in obs.iter_mut().zip(&clamped) {
-                    *o = v.0[l] as f32;
+            match &clipped {
+                Some(vals) => {
+                    for (o, v) in obs.iter_mut().zip(vals) {
+                        *o = v.0[l] as f32;
+                    }
                 }
+                None => observe(ctx, inst, &xl, end.out.accel.0[l], end.out.jerk.0[l], end.demand.0[l], obs),
             }
             store_state(self.state, i, &xl);
             out[i - w0] = Some((reward.0[l], false, truncated));
@@ -1117,7 +1105,7 @@ fn runs_in_lanes(cfg: &TaskConfig) -> bool {
 /// [`start_outputs`] and [`substeps`] for each): lane `l` is `insts[ids[l]]`; lanes past them
 /// compute a copy of the first.
 #[inline(always)]
-fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &[State; W], ps: &mut [Period; W]) -> LaneEnd {
+fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &[State; W], ps: &[Period; W]) -> LaneEnd {
     let k = ids.len();
     let lane = |l: usize| if l < k { l } else { 0 };
     let integ = ctx.shared;
@@ -1182,7 +1170,6 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &[State;
     }
     let pedal_states = pedal.states();
     for l in 0..k {
-        let p = &mut ps[l];
         insts[ids[l]].w_rigid = w_rigid.0[l];
         insts[ids[l]].pedal_state = pedal_states[l];
         if comp.is_some() {
@@ -1190,19 +1177,20 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &[State;
             m.model = State::from_fn(|v, _| xn[v].0[l]);
             m.twin = State::from_fn(|v, _| xl[v].0[l]);
             m.side = crate::spring::Region::of_code(side.0[l]);
-            p.te_now = te_now.0[l];
         }
     }
-    LaneEnd { x, demand, w_rigid, sums: [e_sq, j_sq, j_peak], out: end }
+    let te = if comp.is_some() { te_now } else { held_torque(ctx.cfg, sub, applied, te0) };
+    LaneEnd { x, demand, w_rigid, te, sums: [e_sq, j_sq, j_peak], out: end }
 }
 
 /// What [`step_lanes`] leaves for the period's end ([`Job::finish_lanes`]): the lanes' states, the
-/// driver's demand, the rigid reference, the sums of the squared tracking error and jerk and the
-/// jerk's peak, and the outputs at the period's end.
+/// driver's demand, the rigid reference, the engine torque, the sums of the squared tracking error
+/// and jerk and the jerk's peak, and the outputs at the period's end.
 struct LaneEnd {
     x: [F; NX],
     demand: F,
     w_rigid: F,
+    te: F,
     sums: [F; 3],
     out: Outputs<F>,
 }
@@ -1229,15 +1217,29 @@ fn finish(
     let (row, reward) = period_row(cfg, sub.period, cmd, prev_cmd, [p.e_sq, p.j_sq, p.j_peak], end, reference, inst.te);
     let diverged = !x.iter().all(|v| v.is_finite()) || !row.iter().all(|v| v.is_finite()) || !reward.is_finite();
     if diverged {
-        // Never hand non-finite values on: keep the last observation, flag it, end the episode.
-        info.fill(0.0);
-        info[INFO_LEN - 1] = 1.0;
         *x = State::zeros();
-        return (0.0, true, truncated);
+        return diverged_end(info, truncated);
     }
     info.copy_from_slice(&row);
     observe(ctx, inst, x, end.accel, end.jerk, demand, obs);
     (reward, false, truncated)
+}
+
+/// A period whose state or results are not finite: never hand them on. The last observation
+/// stays, the info row is zeros but the divergence flag, and the episode ends (the caller zeroes
+/// the state).
+#[inline]
+fn diverged_end(info: &mut [f64], truncated: bool) -> (f64, bool, bool) {
+    info.fill(0.0);
+    info[INFO_LEN - 1] = 1.0;
+    (0.0, true, truncated)
+}
+
+/// The observation's values clipped into the channels' bounds (values past the channels as
+/// they are); one instance or a lane vector.
+#[inline(always)]
+fn clip_to_channels<T: Real>(vals: &[T; 17], channels: &[Channel]) -> [T; 17] {
+    std::array::from_fn(|k| channels.get(k).map_or(vals[k], |c| vals[k].clamp(c.low, c.high)))
 }
 
 /// The engine torque at a period's end without the compensator (lagged, or the command).
@@ -1340,8 +1342,8 @@ fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64,
             vals[10..10 + NX].copy_from_slice(&x.data.0[0]);
         }
     }
-    for (k, (o, c)) in obs.iter_mut().zip(ctx.channels).enumerate() {
-        *o = vals[k].clamp(c.low, c.high) as f32;
+    for (o, v) in obs.iter_mut().zip(clip_to_channels(&vals, ctx.channels)) {
+        *o = v as f32;
     }
 }
 

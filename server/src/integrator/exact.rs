@@ -33,7 +33,8 @@ pub struct ModePropagator {
     pub gb: State,
     /// `Γ d`: response to one N·m of held drag torque (subtracted).
     pub gd: State,
-    /// `½ Γ d`, the trapezoidal rule's weight (exact: a power of two).
+    /// `½ Γ d`, the trapezoidal rule's weight, kept so that a pass does not halve `Γ d` each time
+    /// (exact: a power of two).
     half_gd: State,
 }
 
