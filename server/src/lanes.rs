@@ -25,6 +25,11 @@ pub trait Real:
     fn min(self, other: Self) -> Self;
     /// [`f64::clamp`] per lane.
     fn clamp(self, lo: f64, hi: f64) -> Self;
+    /// `self` where it is below `other`, else `other` (also where either is NaN): one vector
+    /// instruction, where [`Real::min`]'s NaN rule takes three.
+    fn lesser(self, other: Self) -> Self;
+    /// `self` where it is above `other`, else `other` (also where either is NaN).
+    fn greater(self, other: Self) -> Self;
     fn gt(self, other: Self) -> Self::Mask;
     fn lt(self, other: Self) -> Self::Mask;
     fn ge(self, other: Self) -> Self::Mask;
@@ -54,6 +59,14 @@ impl Real for f64 {
     #[inline(always)]
     fn clamp(self, lo: f64, hi: f64) -> Self {
         f64::clamp(self, lo, hi)
+    }
+    #[inline(always)]
+    fn lesser(self, other: Self) -> Self {
+        if self < other { self } else { other }
+    }
+    #[inline(always)]
+    fn greater(self, other: Self) -> Self {
+        if self > other { self } else { other }
     }
     #[inline(always)]
     fn gt(self, other: Self) -> bool {
@@ -262,6 +275,14 @@ impl Real for F {
     #[inline(always)]
     fn clamp(self, lo: f64, hi: f64) -> Self {
         self.map(|a| a.clamp(lo, hi))
+    }
+    #[inline(always)]
+    fn lesser(self, other: Self) -> Self {
+        self.zip(other, f64::lesser)
+    }
+    #[inline(always)]
+    fn greater(self, other: Self) -> Self {
+        self.zip(other, f64::greater)
     }
     #[inline(always)]
     fn gt(self, other: Self) -> M {

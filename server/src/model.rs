@@ -125,6 +125,13 @@ impl Driveline {
         Mode { clutch: self.clutch.region(x[CLUTCH_TWIST]), backlash: self.backlash.region(x[BACKLASH_TWIST]) }
     }
 
+    /// `mode_of(x).index()` from the two twists alone, without branches (see
+    /// [`SpringLaw::region_index`]).
+    #[inline(always)]
+    pub fn mode_index(&self, clutch_twist: f64, backlash_twist: f64) -> usize {
+        3 * self.clutch.region_index(clutch_twist) + self.backlash.region_index(backlash_twist)
+    }
+
     /// Every mode this twin can be in.
     pub fn modes(&self) -> Vec<Mode> {
         let mut out = Vec::new();
@@ -280,6 +287,17 @@ mod tests {
                 let affine = a * x + c + b * te - d * m.params.drag_torque(x[WHEEL_SPEED]);
                 let direct = m.derivative(&x, te);
                 assert!((affine - direct).norm() <= 1e-9 * direct.norm(), "{kind:?} {x:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn mode_index_is_the_index_of_the_mode() {
+        for kind in [ModelKind::Nonlinear, ModelKind::Linear] {
+            let m = Driveline::new(DrivelineParams::default(), kind).unwrap();
+            let odd = [f64::NAN, f64::INFINITY, -0.0];
+            for x in states().into_iter().chain(odd.map(|v| State::from([v, v, 0.0, 1.0, 1.0, 1.0, 1.0]))) {
+                assert_eq!(m.mode_index(x[CLUTCH_TWIST], x[BACKLASH_TWIST]), m.mode_of(&x).index(), "{kind:?} {x:?}");
             }
         }
     }

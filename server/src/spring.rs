@@ -103,6 +103,16 @@ impl SpringLaw {
         }
     }
 
+    /// `self.region(dtheta) as usize`, without branches: the batch engine sorts its instances by
+    /// mode, and under random actions branches on their twists were mispredicted at random.
+    #[inline(always)]
+    pub fn region_index(&self, dtheta: f64) -> usize {
+        match *self {
+            SpringLaw::TwoStage { alpha, .. } => 1 + usize::from(dtheta > alpha) - usize::from(dtheta < -alpha),
+            SpringLaw::Linear { .. } => Region::Inner as usize,
+        }
+    }
+
     /// `(k, c)` of `torque = k·Δθ + c` in `region`.
     #[inline]
     pub fn affine(&self, region: Region) -> (f64, f64) {
@@ -225,6 +235,7 @@ mod tests {
                 for l in 0..W {
                     assert_eq!(t.0[l].to_bits(), law.torque(g.0[l]).to_bits(), "{law:?} at {}", g.0[l]);
                     assert_eq!(r.0[l], law.region(g.0[l]) as usize as f64, "{law:?} at {}", g.0[l]);
+                    assert_eq!(law.region_index(g.0[l]), law.region(g.0[l]) as usize, "{law:?} at {}", g.0[l]);
                 }
                 // The inverse, at torques in every region, and each region's (k, c).
                 let torques = law.torque_of(g) * F::splat(1.5);

@@ -26,8 +26,8 @@ use serde_json::Value;
 use thiserror::Error;
 
 use crate::compensator::{Compensator, CompensatorConfig, CompensatorState};
-use crate::integrator::{Integrator, PiecewiseExact};
-use crate::lanes::{F, M, Real, W};
+use crate::integrator::{Integrator, PiecewiseExact, SwitchWatch};
+use crate::lanes::{F, Real, W};
 use crate::model::{Driveline, Mode, ModelKind, NX, Outputs, State, idx};
 use crate::rigid::{RigidDriveline, RigidStep};
 use crate::rng::Rng;
@@ -169,6 +169,10 @@ struct Ctx<'a> {
     sub: &'a Substeps,
     /// Periods run [`W`] instances at a time (see [`runs_in_lanes`]).
     lanes: bool,
+    /// The lanes' switch tests: eager or not (see [`SwitchWatch`]), and the vector substeps the
+    /// step's jobs tested and found busy, summed.
+    eager: bool,
+    seen: &'a [AtomicU64; 2],
 }
 
 /// The time grid of a batch and the factors it makes constant for the batch (computed once
@@ -232,6 +236,9 @@ pub struct BatchEnv {
     sub: Substeps,
     /// The inverse-simulation compensator of the nominal plant, if configured.
     comp: Option<Arc<Compensator>>,
+    /// Whether the lanes' switch tests are eager this step, from the last step's counts (speed
+    /// only: either way gives the same bits).
+    eager: bool,
 }
 
 /// Where a batch runs its parallel chunks.
@@ -333,6 +340,7 @@ impl BatchEnv {
             pool,
             threads,
             started: false,
+            eager: false,
             sub,
             comp,
         })
@@ -384,6 +392,8 @@ impl BatchEnv {
             comp: self.comp.as_deref(),
             sub: &self.sub,
             lanes: runs_in_lanes(&self.cfg) && !crate::cpu::one_at_a_time(),
+            eager: self.eager,
+            seen: &Default::default(),
         };
         for i in 0..n {
             if mask.is_none_or(|m| m[i]) {
@@ -423,6 +433,7 @@ impl BatchEnv {
                 return Err(EnvError::NeedsReset(i));
             }
         }
+        let seen = Default::default();
         let ctx = Ctx {
             cfg: &self.cfg,
             shared: &self.shared,
@@ -431,6 +442,8 @@ impl BatchEnv {
             comp: self.comp.as_deref(),
             sub: &self.sub,
             lanes: runs_in_lanes(&self.cfg) && !crate::cpu::one_at_a_time(),
+            eager: self.eager,
+            seen: &seen,
         };
         // Jobs of whole blocks, none for small batches.
         let blocks = n.div_ceil(LANES);
@@ -469,6 +482,10 @@ impl BatchEnv {
         match (&self.pool, parallel) {
             (Some(pool), true) => run_jobs(pool, self.threads - 1, self.warm.as_mut(), jobs, &homes, &ctx),
             _ => jobs.iter_mut().for_each(|job| job.run(&ctx)),
+        }
+        let [substeps, busy] = seen.map(AtomicU64::into_inner);
+        if substeps > 0 {
+            self.eager = SwitchWatch::eager_next(busy, substeps);
         }
         Ok(())
     }
@@ -661,9 +678,10 @@ impl Job<'_> {
     fn run_portable(&mut self, ctx: &Ctx<'_>) {
         let d = ctx.channels.len();
         let mut stepped = [None; WINDOW];
+        let mut watch = SwitchWatch { eager: ctx.eager, ..SwitchWatch::default() };
         for i in 0..self.inst.len() {
             if ctx.lanes && i % WINDOW == 0 {
-                self.step_lanes_by_mode(ctx, i, &mut stepped);
+                self.step_lanes_by_mode(ctx, i, &mut stepped, &mut watch);
             }
             let inst = &mut self.inst[i];
             let last = &mut self.last[i * d..(i + 1) * d];
@@ -714,6 +732,10 @@ impl Job<'_> {
         }
         // Every instance's observation is its last one (one copy: per instance it was a call).
         self.obs.copy_from_slice(self.last);
+        if watch.substeps > 0 {
+            ctx.seen[0].fetch_add(watch.substeps, Ordering::Relaxed);
+            ctx.seen[1].fetch_add(watch.busy, Ordering::Relaxed);
+        }
     }
 }
 
@@ -725,7 +747,13 @@ impl Job<'_> {
     /// results into `out` (`None`: stepped one at a time by the caller; written in place, as the
     /// window's results returned by value were a 4 KB `memcpy`).
     #[inline(always)]
-    fn step_lanes_by_mode(&mut self, ctx: &Ctx<'_>, w0: usize, out: &mut [Option<(f64, bool, bool)>; WINDOW]) {
+    fn step_lanes_by_mode(
+        &mut self,
+        ctx: &Ctx<'_>,
+        w0: usize,
+        out: &mut [Option<(f64, bool, bool)>; WINDOW],
+        watch: &mut SwitchWatch,
+    ) {
         let model = ctx.shared.model();
         let w1 = (w0 + WINDOW).min(self.inst.len());
         // Lanes need a pedal: a restored snapshot may hold other scenarios, stepped one at a time.
@@ -735,8 +763,7 @@ impl Job<'_> {
             let (i, inst) = (w0 + k, &self.inst[w0 + k]);
             if !inst.ended && matches!(inst.scenario, Scenario::TipIn(_)) {
                 let twist = |v: usize| self.state[slot(i, v)];
-                let clutch = model.clutch.region(twist(idx::CLUTCH_TWIST));
-                *key = Some(Mode { clutch, backlash: model.backlash.region(twist(idx::BACKLASH_TWIST)) }.index());
+                *key = Some(model.mode_index(twist(idx::CLUTCH_TWIST), twist(idx::BACKLASH_TWIST)));
             }
         }
         let mut order = [0; WINDOW];
@@ -745,14 +772,21 @@ impl Job<'_> {
         for group in order[..n].chunks(W) {
             // Fewer lanes than the vector's cost: stepped one at a time by the caller.
             if group.len() >= MIN_LANES {
-                self.step_group(ctx, w0, group, out);
+                self.step_group(ctx, w0, group, out, watch);
             }
         }
     }
 
     /// Steps the instances `w0 + group[l]` as lanes, writing their results into `out[group[l]]`.
     #[inline(always)]
-    fn step_group(&mut self, ctx: &Ctx<'_>, w0: usize, group: &[u16], out: &mut [Option<(f64, bool, bool)>]) {
+    fn step_group(
+        &mut self,
+        ctx: &Ctx<'_>,
+        w0: usize,
+        group: &[u16],
+        out: &mut [Option<(f64, bool, bool)>],
+        watch: &mut SwitchWatch,
+    ) {
         let k = group.len();
         let ids: [usize; W] = std::array::from_fn(|l| w0 + usize::from(group.get(l).copied().unwrap_or(0)));
         let ids = &ids[..k];
@@ -766,7 +800,7 @@ impl Job<'_> {
         for l in 1..k {
             periods[l] = begin(ctx, &mut self.inst[ids[l]], self.act[ids[l]]);
         }
-        let end = step_lanes(ctx, self.inst, ids, &xs, &periods);
+        let end = step_lanes(ctx, self.inst, ids, &xs, &periods, watch);
         self.finish_lanes(ctx, w0, ids, &periods, &end, out);
     }
 }
@@ -789,14 +823,18 @@ impl Job<'_> {
         let d = ctx.channels.len();
         let k = ids.len();
         let lane = |l: usize| if l < k { l } else { 0 };
-        let cmd = F(std::array::from_fn(|l| ps[lane(l)].cmd));
-        let prev_cmd = F(std::array::from_fn(|l| self.inst[ids[lane(l)]].prev_cmd));
+        let cmd = F::from_fn(|l| ps[lane(l)].cmd);
+        let prev_cmd = F::from_fn(|l| self.inst[ids[lane(l)]].prev_cmd);
         let (x, te) = (&end.x, end.te);
         let demand = end.demand.clamp(TORQUE_LIMITS.0, TORQUE_LIMITS.1);
         let reference = ctx.nominal_rigid.accel_of(end.w_rigid, demand);
         let (row, reward) = period_row(cfg, sub.period, cmd, prev_cmd, end.sums, end.out, reference, te);
-        let finite = |m: M, v: &F| m & v.finite();
-        let ok = row.iter().chain(x).fold(reward.finite(), finite);
+        // Loops, not a fold over the chained slices: that stayed a call, built for the baseline
+        // instruction set (2.6 % of a random-action step).
+        let mut ok = reward.finite();
+        for v in row.iter().chain(x) {
+            ok = ok & v.finite();
+        }
         let vals = tipin_values(x, end.out.accel, end.out.jerk, demand, reference, cmd);
         // A noisy task's observation is drawn per instance by `observe`.
         let clipped = cfg.noise.iter().all(|&s| s <= 0.0).then(|| clip_to_channels(&vals, ctx.channels));
@@ -834,6 +872,7 @@ impl Job<'_> {
 
 /// A counting sort: the indices `k` of the `Some` keys, by key (then by index), into `order`;
 /// returns how many.
+#[inline(always)]
 fn by_key(keys: &[Option<usize>; WINDOW], order: &mut [u16; WINDOW]) -> usize {
     let mut start = [0; Mode::COUNT + 1];
     for &m in keys.iter().flatten() {
@@ -1105,7 +1144,14 @@ fn runs_in_lanes(cfg: &TaskConfig) -> bool {
 /// [`start_outputs`] and [`substeps`] for each): lane `l` is `insts[ids[l]]`; lanes past them
 /// compute a copy of the first.
 #[inline(always)]
-fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &[State; W], ps: &[Period; W]) -> LaneEnd {
+fn step_lanes(
+    ctx: &Ctx<'_>,
+    insts: &mut [Instance],
+    ids: &[usize],
+    xs: &[State; W],
+    ps: &[Period; W],
+    watch: &mut SwitchWatch,
+) -> LaneEnd {
     let k = ids.len();
     let lane = |l: usize| if l < k { l } else { 0 };
     let integ = ctx.shared;
@@ -1150,9 +1196,9 @@ fn step_lanes(ctx: &Ctx<'_>, insts: &mut [Instance], ids: &[usize], xs: &[State;
         } else {
             applied
         };
-        integ.substep_lanes(&mut x, te);
+        integ.substep_lanes(&mut x, te, watch);
         if let Some(c) = comp {
-            c.advance_lanes(&mut xn, &mut xl, &mut side, applied, te);
+            c.advance_lanes(&mut xn, &mut xl, &mut side, applied, te, watch);
         }
         pedal.advance();
         rigid.apply_to(&mut w_rigid, pedal.value().clamp(lo, hi));
@@ -1239,7 +1285,12 @@ fn diverged_end(info: &mut [f64], truncated: bool) -> (f64, bool, bool) {
 /// they are); one instance or a lane vector.
 #[inline(always)]
 fn clip_to_channels<T: Real>(vals: &[T; 17], channels: &[Channel]) -> [T; 17] {
-    std::array::from_fn(|k| channels.get(k).map_or(vals[k], |c| vals[k].clamp(c.low, c.high)))
+    // A loop, not `array::from_fn`: that stayed a call, built for the baseline instruction set.
+    let mut out = *vals;
+    for (v, c) in out.iter_mut().zip(channels) {
+        *v = v.clamp(c.low, c.high);
+    }
+    out
 }
 
 /// The engine torque at a period's end without the compensator (lagged, or the command).

@@ -620,8 +620,9 @@ fn claims_give_each_job_once_from_both_ends() {
     assert_eq!(claims.take(true), None);
 }
 
-/// Every output of `steps` steps of random actions, as bits.
-fn run_random(task: &str, n: usize, seed: u64, steps: usize, opts: &Value) -> Vec<u64> {
+/// Every output of `steps` steps of random actions, as bits; `eager` forces the lanes' switch
+/// tests to be eager or lazy on every step (`None`: chosen by the batch).
+fn run_random(task: &str, n: usize, seed: u64, steps: usize, opts: &Value, eager: Option<bool>) -> Vec<u64> {
     let mut env = BatchEnv::new(task, n, Some(seed), opts, Some(2)).unwrap();
     let mut b = Bufs::for_env(&env);
     env.reset(None, None, &mut b.obs).unwrap();
@@ -637,6 +638,9 @@ fn run_random(task: &str, n: usize, seed: u64, steps: usize, opts: &Value) -> Ve
             env.inst[28].comp.twin[idx::WHEEL_SPEED] = f64::NAN;
         }
         let a: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+        if let Some(e) = eager {
+            env.eager = e;
+        }
         b.step(&mut env, &a).unwrap();
         bits.extend(b.obs.iter().map(|v| u64::from(v.to_bits())));
         bits.extend(b.reward.iter().chain(&b.info).map(|v| v.to_bits()));
@@ -668,11 +672,41 @@ fn lanes_give_the_bits_of_single_instances() {
     ];
     for (task, opts) in cases {
         assert!(runs_in_lanes(&TaskConfig::from_json(task, &opts).unwrap()), "{opts}");
-        let lanes = run_random(task, 37, 9, 150, &opts);
+        let lanes = run_random(task, 37, 9, 150, &opts, None);
         crate::cpu::ONE_AT_A_TIME.store(true, std::sync::atomic::Ordering::Relaxed);
-        let alone = run_random(task, 37, 9, 150, &opts);
+        let alone = run_random(task, 37, 9, 150, &opts, None);
         crate::cpu::ONE_AT_A_TIME.store(false, std::sync::atomic::Ordering::Relaxed);
         assert!(lanes == alone, "{task} {opts}: the lanes changed the results");
+    }
+}
+
+#[test]
+fn eager_and_lazy_switch_tests_give_the_same_bits() {
+    // The hulls only send lanes the long way, which tests them again: forced either way on every
+    // step, the lanes give the bits of the batch's own choice (and so of single instances).
+    for opts in [json!({}), json!({"compensator": true})] {
+        let chosen = run_random("TipIn-v0", 64, 3, 120, &opts, None);
+        assert!(run_random("TipIn-v0", 64, 3, 120, &opts, Some(true)) == chosen, "{opts}: eager");
+        assert!(run_random("TipIn-v0", 64, 3, 120, &opts, Some(false)) == chosen, "{opts}: lazy");
+    }
+}
+
+#[test]
+fn random_actions_make_the_switch_tests_eager_and_a_steady_one_lazy() {
+    let mut env = BatchEnv::new("TipIn-v0", 256, Some(5), &json!({}), Some(1)).unwrap();
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    assert!(!env.eager, "lazy before any step");
+    let mut rng = Rng::new(5);
+    for k in 0..10 {
+        let a: Vec<f32> = (0..256).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+        b.step(&mut env, &a).unwrap();
+        // (The first period starts in equilibrium.)
+        assert!(env.eager || k == 0, "step {k}: random actions cross the lash and turn twist rates often");
+    }
+    for k in 0..20 {
+        b.step(&mut env, &[0.3; 256]).unwrap();
+        assert!(!env.eager || k < 5, "step {k}: a held command leaves the lanes quiet");
     }
 }
 

@@ -30,7 +30,7 @@
 pub mod study;
 
 use crate::error::ParamError;
-use crate::integrator::{Integrator, PiecewiseExact};
+use crate::integrator::{Integrator, PiecewiseExact, SwitchWatch};
 use crate::lanes::{F, Real};
 use crate::model::{Driveline, ModelKind, NX, State, idx};
 use crate::params::DrivelineParams;
@@ -186,11 +186,20 @@ impl Compensator {
         s.side = Region::of_code(self.side_after(s.twin[idx::BACKLASH_TWIST], s.side.code()));
     }
 
-    /// [`Compensator::advance`] of [`crate::lanes::W`] memories by one substep ([`Compensator::substep`]).
+    /// [`Compensator::advance`] of [`crate::lanes::W`] memories by one substep ([`Compensator::substep`]),
+    /// its switch tests counted in `watch`.
     #[inline(always)]
-    pub fn advance_lanes(&self, xn: &mut [F; NX], xl: &mut [F; NX], side: &mut F, u: F, te: F) {
-        self.nonlinear.substep_lanes(xn, te);
-        self.linear.substep_lanes(xl, self.clip(u));
+    pub fn advance_lanes(
+        &self,
+        xn: &mut [F; NX],
+        xl: &mut [F; NX],
+        side: &mut F,
+        u: F,
+        te: F,
+        watch: &mut SwitchWatch,
+    ) {
+        self.nonlinear.substep_lanes(xn, te, watch);
+        self.linear.substep_lanes(xl, self.clip(u), watch);
         *side = self.side_after(xl[idx::BACKLASH_TWIST], *side);
     }
 

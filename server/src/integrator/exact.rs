@@ -591,12 +591,12 @@ struct HermiteHull<T = f64> {
 impl<T: Real> HermiteHull<T> {
     #[inline(always)]
     fn new(g0: T, d0: T, g1: T, d1: T) -> Self {
-        let third = T::splat(3.0);
-        let (b1, b2) = (g0 + d0 / third, g1 - d1 / third);
+        let third = T::splat(1.0 / 3.0);
+        let (b1, b2) = (g0 + d0 * third, g1 - d1 * third);
         Self {
-            lo: g0.min(g1).min(b1).min(b2),
-            hi: g0.max(g1).max(b1).max(b2),
-            margin: T::splat(1e-13) * (g0.abs() + g1.abs() + d0.abs() + d1.abs()),
+            lo: g0.lesser(g1).lesser(b1.lesser(b2)),
+            hi: g0.greater(g1).greater(b1.greater(b2)),
+            margin: T::splat(1e-13) * ((g0.abs() + g1.abs()) + (d0.abs() + d1.abs())),
         }
     }
 
@@ -705,14 +705,43 @@ impl PiecewiseExact {
     }
 }
 
+/// How [`PiecewiseExact::substep_lanes`] tests its lanes for a switch, and what it saw.
+///
+/// A twist's lanes are quiet when each ends the substep in its region, moving monotonically; the
+/// others need the hull test of their interpolants. Lazy (`eager` false), a twist's hulls are
+/// computed only when one of its lanes is not quiet, the cheapest way while that is rare. Under
+/// random actions a third of the twist tests have such a lane (836 of 2 555 a step at N = 1024),
+/// and the branch on it is mispredicted so often that computing the hulls every time is faster.
+/// Measured against lazy tests only (TipIn-v0, N = 1024, one thread, interleaved pairs): hulls
+/// always, 0.93 of the step time with random actions and 1.07 with a held command; chosen per
+/// step from the last one's counts ([`SwitchWatch::eager_next`]), 0.90 and 1.01. Either way gives
+/// the same bits: the hulls only send lanes the long way, which tests them again.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SwitchWatch {
+    /// Compute the hulls on every substep.
+    pub eager: bool,
+    /// Vector substeps tested, and those with a lane not quiet.
+    pub substeps: u64,
+    pub busy: u64,
+}
+
+impl SwitchWatch {
+    /// Whether the next substeps should be eager, after these counts: when more than a third of
+    /// the vector substeps had a lane not quiet (a held command has under 1 %, random actions
+    /// over half; a third is about where the lazy way's mispredictions cost what the hulls do).
+    pub fn eager_next(busy: u64, substeps: u64) -> bool {
+        3 * busy > substeps
+    }
+}
+
 /// [`W`] instances of one plant stepped together (the batch engine's lanes).
 impl PiecewiseExact {
     /// [`PiecewiseExact::substep_own`] of every lane: the lanes' propagators applied as lane
     /// vectors, one pass per mode present; lanes that may switch mode during the substep (and
     /// non-finite ones) are then stepped again from their start by `substep_own`, so every lane
-    /// gets the bits it gets alone.
+    /// gets the bits it gets alone. `watch` says how to test for switches and counts what it saw.
     #[inline(always)]
-    pub fn substep_lanes(&self, x: &mut [F; NX], te: F) {
+    pub fn substep_lanes(&self, x: &mut [F; NX], te: F, watch: &mut SwitchWatch) {
         // The passes write the end `y` over the lanes' state from a copy `x` of the start: one
         // copy of the state a substep (ending in a second array copied back took two, each a
         // `memcpy` call).
@@ -745,13 +774,16 @@ impl PiecewiseExact {
         let sum = y.iter().fold(F::splat(0.0), |a, &b| a + b);
         slow = slow | !sum.finite();
         if self.locate_events {
+            let (mut tested, mut busy) = (false, false);
             for (element, code) in Element::BOTH.into_iter().zip(codes) {
                 let SpringLaw::TwoStage { alpha, .. } = *self.law(element) else { continue };
                 let i = element.twist_index();
                 let (r0, r1) = (self.twist_rate_of(element, x), self.twist_rate_of(element, y));
                 // The quiet case of `first_exit`: the twist ends in its region, moving monotonically.
                 let quiet = self.law(element).region_code(y[i]).eq(code) & (r0 * r1).ge(F::splat(0.0));
-                if quiet.all() {
+                let all_quiet = quiet.all();
+                (tested, busy) = (true, busy | !all_quiet);
+                if all_quiet && !watch.eager {
                     continue;
                 }
                 // Else the first test of `first_exit_slow`: the interpolant's hull clear of the
@@ -763,6 +795,9 @@ impl PiecewiseExact {
                 let above = code.eq(c(0.0)) | hull.clear_above(F::select(inner, c(-alpha), c(alpha)));
                 slow = slow | !(quiet | (below & above));
             }
+            // (A plant of linear springs, such as the compensator's twin, has nothing to count.)
+            watch.substeps += u64::from(tested);
+            watch.busy += u64::from(busy);
         }
         if slow.any() {
             self.substep_lanes_slow(x, y, te, slow);

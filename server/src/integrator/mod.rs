@@ -8,7 +8,7 @@
 mod exact;
 mod rk4;
 
-pub use self::exact::{ModePropagator, PiecewiseExact};
+pub use self::exact::{ModePropagator, PiecewiseExact, SwitchWatch};
 pub use self::rk4::Rk4;
 
 use crate::model::{Driveline, State};
