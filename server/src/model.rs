@@ -61,7 +61,13 @@ impl Mode {
     /// A dense index in `0..Mode::COUNT`.
     #[inline]
     pub fn index(self) -> usize {
-        3 * self.clutch as usize + self.backlash as usize
+        Self::index_of(self.clutch as usize, self.backlash as usize)
+    }
+
+    /// [`Mode::index`] of the regions with these indices (`Region as usize`).
+    #[inline(always)]
+    pub fn index_of(clutch: usize, backlash: usize) -> usize {
+        3 * clutch + backlash
     }
 }
 
@@ -129,7 +135,7 @@ impl Driveline {
     /// [`SpringLaw::region_index`]).
     #[inline(always)]
     pub fn mode_index(&self, clutch_twist: f64, backlash_twist: f64) -> usize {
-        3 * self.clutch.region_index(clutch_twist) + self.backlash.region_index(backlash_twist)
+        Mode::index_of(self.clutch.region_index(clutch_twist), self.backlash.region_index(backlash_twist))
     }
 
     /// Every mode this twin can be in.

@@ -829,8 +829,8 @@ impl Job<'_> {
         let demand = end.demand.clamp(TORQUE_LIMITS.0, TORQUE_LIMITS.1);
         let reference = ctx.nominal_rigid.accel_of(end.w_rigid, demand);
         let (row, reward) = period_row(cfg, sub.period, cmd, prev_cmd, end.sums, end.out, reference, te);
-        // Loops, not a fold over the chained slices: that stayed a call, built for the baseline
-        // instruction set (2.6 % of a random-action step).
+        // A loop, not a fold over the chained slices: that stayed a call, built for the baseline
+        // instruction set (2.6 % of a random-action step's profile samples).
         let mut ok = reward.finite();
         for v in row.iter().chain(x) {
             ok = ok & v.finite();
