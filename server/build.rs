@@ -20,6 +20,8 @@ fn grpc() {
     tonic_prost_build::configure()
         .bytes(".driveline.v1.Tensor.raw")
         .bytes(".driveline.v1.DoubleTensor.raw")
+        .bytes(".driveline.v1.StepResponse.rewards_raw")
+        .bytes(".driveline.v1.StepResponse.flags_raw")
         .compile_fds(fds)
         .expect("generate gRPC code");
 }

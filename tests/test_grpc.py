@@ -200,6 +200,27 @@ def test_simulate_over_grpc_matches(server: str) -> None:
         np.testing.assert_array_equal(data[:, j], local[name])
 
 
+def test_unary_step_decodes_the_raw_per_instance_values() -> None:
+    # The grpcio path's reading of `rewards_raw` and `flags_raw` (bit 0 terminated, 1 truncated,
+    # 2 final), on crafted responses: the parity tests above see few of the combinations.
+    from driveline_env.remote import _flags, _values
+
+    rewards = np.array([-0.0, 1e-300, -7.5])
+    assert _values([], rewards.astype("<f8").tobytes(), np.float64).tobytes() == rewards.tobytes()
+    resp = pb.StepResponse(flags_raw=bytes([1 | 4, 2, 1 | 2 | 4]))
+    term, trunc, final = _flags(resp, has_finals=True)
+    assert term.tolist() == [True, False, True] and trunc.tolist() == [False, True, True]
+    assert final.tolist() == [True, False, True]
+    assert _flags(pb.StepResponse(flags_raw=bytes([1, 0])), has_finals=False)[2].size == 0
+    for raw, has_finals, truncated in [(bytes([8]), True, []), (bytes([4]), False, []), (b"\x01", True, [True])]:
+        with pytest.raises(ConnectionError, match="flags_raw"):
+            _flags(pb.StepResponse(flags_raw=raw, truncated=truncated), has_finals=has_finals)
+    with pytest.raises(ConnectionError, match="both data and raw"):
+        _values([1.0], b"\x00" * 8, np.float64)
+    with pytest.raises(ConnectionError, match="12 raw bytes"):
+        _values([], b"\x00" * 12, np.float64)
+
+
 def test_committed_stubs_are_fresh() -> None:
     done = subprocess.run([sys.executable, str(ROOT / "py_env" / "tools" / "gen_proto.py"), "--check"])
     assert done.returncode == 0, "regenerate with: .venv/bin/python py_env/tools/gen_proto.py"

@@ -15,7 +15,7 @@ use driveline::batch::INFO_LEN;
 use driveline::client::RoundTrips;
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
-use driveline::tensor::{f32_tensor, f32_values, f64_values};
+use driveline::tensor::{f32_tensor, step_outputs};
 use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
@@ -298,30 +298,19 @@ impl PyStepStream {
         });
         let r = response.ok_or_else(|| unavailable("the step stream is closed"))?.map_err(|s| rpc_err(&s))?;
         let (n, d) = (self.num_envs, self.obs_dim);
-        let malformed = |what: &str| RpcError::new_err(("INTERNAL", format!("malformed step response: {what}")));
-        let obs = f32_values(r.observations.ok_or_else(|| malformed("no observations"))?).map_err(|e| malformed(&e))?;
-        let info = f64_values(r.info.ok_or_else(|| malformed("no info"))?).map_err(|e| malformed(&e))?;
-        let lengths_ok = obs.len() == n * d
-            && r.rewards.len() == n
-            && r.terminated.len() == n
-            && r.truncated.len() == n
-            && info.len() == n * INFO_LEN;
-        if !lengths_ok {
-            return Err(malformed("sizes do not match the batch"));
-        }
-        let finals = match r.final_observations.map(f32_values).transpose().map_err(|e| malformed(&e))? {
-            Some(f) if f.len() == n * d && r.final_mask.len() == n => {
-                Some((to_2d(py, f, n, d)?, r.final_mask.into_pyarray(py)))
-            }
-            Some(_) => return Err(malformed("final observations do not match the batch")),
-            None => None,
+        let b = step_outputs(r, n, d)
+            .map_err(|e| RpcError::new_err(("INTERNAL", format!("malformed step response: {e}"))))?;
+        let finals = if b.final_mask.is_empty() {
+            None
+        } else {
+            Some((to_2d(py, b.final_obs, n, d)?, b.final_mask.into_pyarray(py)))
         };
         Ok((
-            to_2d(py, obs, n, d)?,
-            r.rewards.into_pyarray(py),
-            r.terminated.into_pyarray(py),
-            r.truncated.into_pyarray(py),
-            to_2d(py, info, n, INFO_LEN)?,
+            to_2d(py, b.obs, n, d)?,
+            b.reward.into_pyarray(py),
+            b.terminated.into_pyarray(py),
+            b.truncated.into_pyarray(py),
+            to_2d(py, b.info, n, INFO_LEN)?,
             finals,
         ))
     }

@@ -1,12 +1,82 @@
-//! The two wire forms of the proto's tensors: one field per value (`data`) or the values'
-//! little-endian bytes (`raw`, as Triton's raw contents). Encoding `raw` lends prost the values'
-//! own memory, and decoding it is one copy (prost slices the received buffer); packed `data`
-//! costs prost a few ns per value, most of a 1024-instance step's gRPC overhead. Server and the
-//! Python package's native client both use these, so the forms agree.
+//! The two wire forms of the proto's tensors and of a step's per-instance values: one field per
+//! value (`data`, `rewards`, the flags) or the values' little-endian bytes (`raw`, as Triton's raw
+//! contents, and `rewards_raw`, `flags_raw`). Encoding `raw` lends prost the values' own memory,
+//! and decoding it is one copy (prost slices the received buffer); packed fields cost prost a few
+//! ns per value, most of a 1024-instance step's gRPC overhead. Server and the Python package's
+//! native client both use these, so the forms agree.
 
 use prost::bytes::Bytes;
 
+use crate::batch::{INFO_LEN, StepBuffers};
 use crate::proto as pb;
+
+/// Bits of a step response's `flags_raw` byte.
+const TERMINATED: u8 = 1;
+const TRUNCATED: u8 = 2;
+const FINAL: u8 = 4;
+
+/// A step's outputs for a batch of `n` instances with `d` observation channels as a
+/// `StepResponse`: tensors and per-instance values in their `raw` forms if `raw`. Final
+/// observations are sent when the buffers hold them (same-step autoreset).
+pub fn step_response(b: StepBuffers, n: usize, d: usize, raw: bool) -> pb::StepResponse {
+    let mut r = pb::StepResponse {
+        observations: Some(f32_tensor(b.obs, n, d, raw)),
+        info: Some(f64_tensor(b.info, n, INFO_LEN, raw)),
+        final_observations: (!b.final_mask.is_empty()).then(|| f32_tensor(b.final_obs, n, d, raw)),
+        ..Default::default()
+    };
+    if raw {
+        let ended = |i: usize| b.final_mask.get(i).is_some_and(|&f| f);
+        let flags: Vec<u8> = (b.terminated.iter().zip(&b.truncated).enumerate())
+            .map(|(i, (&te, &tr))| {
+                (u8::from(te) * TERMINATED) | (u8::from(tr) * TRUNCATED) | (u8::from(ended(i)) * FINAL)
+            })
+            .collect();
+        r.flags_raw = flags.into();
+        (r.rewards, r.rewards_raw) = encode(b.reward, true, f64::to_le_bytes);
+    } else {
+        (r.rewards, r.terminated, r.truncated, r.final_mask) = (b.reward, b.terminated, b.truncated, b.final_mask);
+    }
+    r
+}
+
+/// The outputs a `StepResponse` carries for a batch of `n` instances with `d` observation
+/// channels, whichever form each came in; an error says what is malformed or does not match
+/// the batch. `final_obs` and `final_mask` are empty when the response has no final
+/// observations.
+pub fn step_outputs(r: pb::StepResponse, n: usize, d: usize) -> Result<StepBuffers, String> {
+    let obs = f32_values(r.observations.ok_or("no observations")?).map_err(|e| format!("observations: {e}"))?;
+    let info = f64_values(r.info.ok_or("no info")?).map_err(|e| format!("info: {e}"))?;
+    let reward = decode(r.rewards, &r.rewards_raw, f64::from_le_bytes).map_err(|e| format!("rewards: {e}"))?;
+    let finals = r.final_observations.map(f32_values).transpose().map_err(|e| format!("final observations: {e}"))?;
+    let (terminated, truncated, final_mask) = if r.flags_raw.is_empty() {
+        (r.terminated, r.truncated, r.final_mask)
+    } else {
+        if !(r.terminated.is_empty() && r.truncated.is_empty() && r.final_mask.is_empty()) {
+            return Err("both flags_raw and the flag fields are set (send one)".into());
+        }
+        let known = if finals.is_some() { TERMINATED | TRUNCATED | FINAL } else { TERMINATED | TRUNCATED };
+        if let Some(f) = r.flags_raw.iter().find(|&&f| f & !known != 0) {
+            return Err(format!("flags_raw: byte {f:#04x} has bits outside {known:#04x}"));
+        }
+        let bits = |bit: u8| r.flags_raw.iter().map(|&f| f & bit != 0).collect::<Vec<bool>>();
+        (bits(TERMINATED), bits(TRUNCATED), if finals.is_some() { bits(FINAL) } else { Vec::new() })
+    };
+    let finals_fit = match &finals {
+        Some(f) => f.len() == n * d && final_mask.len() == n,
+        None => final_mask.is_empty(),
+    };
+    let fit = obs.len() == n * d
+        && reward.len() == n
+        && terminated.len() == n
+        && truncated.len() == n
+        && info.len() == n * INFO_LEN
+        && finals_fit;
+    if !fit {
+        return Err(format!("sizes do not match a batch of {n} with {d} observation channels"));
+    }
+    Ok(StepBuffers { obs, reward, terminated, truncated, info, final_obs: finals.unwrap_or_default(), final_mask })
+}
 
 /// A row-major float32 tensor of `rows × cols`, in `raw` form if `raw`.
 pub fn f32_tensor(data: Vec<f32>, rows: usize, cols: usize, raw: bool) -> pb::Tensor {
@@ -98,6 +168,71 @@ mod tests {
         }
         // Little-endian on the wire whatever the host.
         assert_eq!(f32_tensor(vec![1.0], 1, 1, true).raw, vec![0, 0, 0x80, 0x3f]);
+    }
+
+    /// Buffers of 3 instances with 2 observation channels, every flag combination among them.
+    fn buffers(same_step: bool) -> StepBuffers {
+        let (n, d) = (3, 2);
+        StepBuffers {
+            obs: (0..n * d).map(|i| i as f32 - 2.5).collect(),
+            reward: vec![-0.0, 1e-300, -7.5],
+            terminated: vec![true, false, true],
+            truncated: vec![false, true, true],
+            info: (0..n * INFO_LEN).map(|i| (i as f64).sqrt()).collect(),
+            final_obs: if same_step { vec![0.5; n * d] } else { vec![] },
+            final_mask: if same_step { vec![true, false, true] } else { vec![] },
+        }
+    }
+
+    #[test]
+    fn step_responses_carry_the_same_outputs_in_both_forms() {
+        for same_step in [false, true] {
+            for raw in [false, true] {
+                let b = buffers(same_step);
+                let r = step_response(b.clone(), 3, 2, raw);
+                assert_eq!(r.rewards.is_empty(), raw);
+                assert_eq!(r.rewards_raw.len(), if raw { 24 } else { 0 });
+                assert_eq!((r.flags_raw.is_empty(), r.terminated.is_empty()), (!raw, raw));
+                assert_eq!(r.final_observations.is_some(), same_step);
+                if raw {
+                    let fin = if same_step { FINAL } else { 0 };
+                    assert_eq!(&r.flags_raw[..], &[TERMINATED | fin, TRUNCATED, TERMINATED | TRUNCATED | fin]);
+                }
+                let got = step_outputs(r, 3, 2).unwrap();
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got.reward), bits(&b.reward), "same_step={same_step} raw={raw}");
+                assert_eq!(bits(&got.info), bits(&b.info));
+                assert_eq!((got.obs, got.final_obs), (b.obs, b.final_obs));
+                assert_eq!((got.terminated, got.truncated, got.final_mask), (b.terminated, b.truncated, b.final_mask));
+            }
+        }
+    }
+
+    #[test]
+    fn malformed_step_responses_are_errors() {
+        let raw = || step_response(buffers(false), 3, 2, true);
+        let err = |r: pb::StepResponse| step_outputs(r, 3, 2).unwrap_err();
+        assert!(step_outputs(raw(), 3, 2).is_ok());
+        let mut r = raw();
+        r.rewards = vec![1.0; 3];
+        assert!(err(r).contains("rewards: both"));
+        let mut r = raw();
+        r.truncated = vec![true; 3];
+        assert!(err(r).contains("both flags_raw and the flag fields"));
+        let mut r = raw();
+        r.flags_raw = vec![FINAL, 0, 0].into();
+        assert!(err(r).contains("bits outside"), "a final bit without final observations");
+        let mut r = raw();
+        r.flags_raw = vec![0x80, 0, 0].into();
+        assert!(err(r).contains("0x80"));
+        let mut r = raw();
+        r.flags_raw = vec![0; 2].into();
+        assert!(err(r).contains("do not match a batch of 3"));
+        let mut r = raw();
+        r.rewards_raw = vec![0; 20].into();
+        assert!(err(r).contains("rewards: raw holds 20 bytes"));
+        assert!(step_outputs(raw(), 4, 2).unwrap_err().contains("batch of 4"));
+        assert!(err(pb::StepResponse::default()).contains("no observations"));
     }
 
     #[test]

@@ -9,7 +9,7 @@ use driveline::batch::{BatchEnv, StepBuffers};
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
 use driveline::service::{ServeOptions, serve_on};
-use driveline::tensor::{f32_tensor, f32_values, f64_values};
+use driveline::tensor::{f32_tensor, f32_values, step_outputs};
 use serde_json::json;
 use tokio_stream::StreamExt;
 use tonic::Code;
@@ -78,15 +78,15 @@ impl Local {
 /// (`data` or `raw`) they came in.
 fn assert_same(local: &Local, r: &pb::StepResponse, what: &str) {
     let b = &local.out;
-    let obs = |t: &Option<pb::Tensor>| f32_values(t.clone().unwrap()).unwrap();
-    assert_eq!(obs(&r.observations), b.obs, "{what}: observations");
-    assert_eq!(r.rewards, b.reward, "{what}: rewards");
-    assert_eq!(r.terminated, b.terminated, "{what}: terminated");
-    assert_eq!(r.truncated, b.truncated, "{what}: truncated");
-    assert_eq!(f64_values(r.info.clone().unwrap()).unwrap(), b.info, "{what}: info");
-    assert_eq!(r.final_mask, b.final_mask, "{what}: final mask");
+    let got = step_outputs(r.clone(), b.reward.len(), local.env.obs_dim()).unwrap();
+    assert_eq!(got.obs, b.obs, "{what}: observations");
+    assert_eq!(got.reward, b.reward, "{what}: rewards");
+    assert_eq!(got.terminated, b.terminated, "{what}: terminated");
+    assert_eq!(got.truncated, b.truncated, "{what}: truncated");
+    assert_eq!(got.info, b.info, "{what}: info");
+    assert_eq!(got.final_mask, b.final_mask, "{what}: final mask");
     if b.final_mask.iter().any(|m| *m) {
-        assert_eq!(obs(&r.final_observations), b.final_obs, "{what}: final obs");
+        assert_eq!(got.final_obs, b.final_obs, "{what}: final obs");
     }
 }
 
@@ -149,7 +149,10 @@ async fn parity_with_in_process_unary_and_streaming() {
                     let raw = requests[k].raw_tensors;
                     assert_eq!(r.observations.as_ref().unwrap().raw.is_empty(), !raw, "step {k}: form of observations");
                     assert_eq!(r.info.as_ref().unwrap().data.is_empty(), raw, "step {k}: form of info");
-                    ended += r.truncated.iter().filter(|t| **t).count();
+                    assert_eq!(r.rewards_raw.is_empty(), !raw, "step {k}: form of rewards");
+                    assert_eq!(r.flags_raw.is_empty(), !raw, "step {k}: form of flags");
+                    assert_eq!(r.truncated.is_empty(), raw, "step {k}: form of flags");
+                    ended += local.out.truncated.iter().filter(|t| **t).count();
                 }
                 assert_eq!(ended, 2 * n, "two episode ends per instance");
                 c.close_batch(pb::CloseBatchRequest { batch_id: id }).await.unwrap();

@@ -203,17 +203,34 @@ def spec_dict(spec: pb.EnvSpec) -> dict[str, Any]:
     }
 
 
-def _array(t: pb.Tensor | pb.DoubleTensor, dtype: type) -> np.ndarray:
-    """A tensor's values in either wire form (``raw``: little-endian bytes; ``data``: one field each)."""
-    if t.raw:
-        if t.data:
-            raise ConnectionError("malformed tensor from the server: both data and raw are set")
+def _values(data, raw: bytes, dtype: type) -> np.ndarray:
+    """Values in either wire form (``raw``: little-endian bytes; ``data``: one field each)."""
+    if raw:
+        if len(data):
+            raise ConnectionError("malformed response from the server: both data and raw are set")
         wire = np.dtype(dtype).newbyteorder("<")
-        if len(t.raw) % wire.itemsize:
-            raise ConnectionError(f"malformed tensor from the server: {len(t.raw)} raw bytes")
+        if len(raw) % wire.itemsize:
+            raise ConnectionError(f"malformed response from the server: {len(raw)} raw bytes")
         # A native-order, writable copy (as the in-process arrays are).
-        return np.frombuffer(t.raw, dtype=wire).astype(dtype).reshape(tuple(t.shape))
-    return np.asarray(t.data, dtype=dtype).reshape(tuple(t.shape))
+        return np.frombuffer(raw, dtype=wire).astype(dtype)
+    return np.asarray(data, dtype=dtype)
+
+
+def _array(t: pb.Tensor | pb.DoubleTensor, dtype: type) -> np.ndarray:
+    """A tensor's values in either wire form, in its shape."""
+    return _values(t.data, t.raw, dtype).reshape(tuple(t.shape))
+
+
+def _flags(resp: pb.StepResponse, has_finals: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A step's terminated, truncated and final-mask flags, from ``flags_raw`` (one byte per
+    instance: bits 0, 1, 2) or from their fields."""
+    if not resp.flags_raw:
+        return tuple(np.asarray(f, dtype=bool) for f in (resp.terminated, resp.truncated, resp.final_mask))
+    bits = np.frombuffer(resp.flags_raw, dtype=np.uint8)
+    unknown = ~np.uint8(7 if has_finals else 3)
+    if len(resp.terminated) or len(resp.truncated) or len(resp.final_mask) or np.any(bits & unknown):
+        raise ConnectionError("malformed step response from the server: bad flags_raw")
+    return (bits & 1) != 0, (bits & 2) != 0, ((bits & 4) != 0) if has_finals else np.zeros(0, bool)
 
 
 def parse_backend(backend: str) -> tuple[str, bool, bool]:
@@ -375,16 +392,15 @@ class RemoteBatch:
         )
         with self._lock:
             resp = self._call(self._stub.Step, req)
-        finals = None
-        if resp.HasField("final_observations"):
-            finals = (_array(resp.final_observations, np.float32), np.asarray(resp.final_mask, dtype=bool))
+        has_finals = resp.HasField("final_observations")
+        terminated, truncated, final_mask = _flags(resp, has_finals)
         return (
             _array(resp.observations, np.float32),
-            np.asarray(resp.rewards, dtype=np.float64),
-            np.asarray(resp.terminated, dtype=bool),
-            np.asarray(resp.truncated, dtype=bool),
+            _values(resp.rewards, resp.rewards_raw, np.float64),
+            terminated,
+            truncated,
             _array(resp.info, np.float64),
-            finals,
+            (_array(resp.final_observations, np.float32), final_mask) if has_finals else None,
         )
 
     def get_state(self) -> bytes:

@@ -22,12 +22,12 @@ use self::registry::Entry;
 pub use self::registry::Registry;
 pub use self::server::{ServeOptions, TlsIdentity, serve, serve_on, shutdown_signal};
 use self::status::{config_status, env_status, sim_status};
-use crate::batch::{BatchEnv, INFO_LEN, StepBuffers};
+use crate::batch::{BatchEnv, StepBuffers};
 use crate::client::RoundTrips;
 use crate::proto as pb;
 use crate::proto::driveline_env_server::DrivelineEnv;
 use crate::tasks::TaskConfig;
-use crate::tensor::{f32_tensor, f32_values, f64_tensor};
+use crate::tensor::{f32_tensor, f32_values, f64_tensor, step_response};
 
 /// The service: shared state only.
 #[derive(Clone)]
@@ -99,16 +99,7 @@ fn step_batch(entry: &Entry, req: pb::StepRequest) -> Result<pb::StepResponse, S
     let d = env.obs_dim();
     let mut b = StepBuffers::for_env(&env);
     env.step(&values, b.out()).map_err(env_status)?;
-    let same_step = !b.final_mask.is_empty();
-    Ok(pb::StepResponse {
-        observations: Some(f32_tensor(b.obs, n, d, raw)),
-        rewards: b.reward,
-        terminated: b.terminated,
-        truncated: b.truncated,
-        info: Some(f64_tensor(b.info, n, INFO_LEN, raw)),
-        final_observations: same_step.then(|| f32_tensor(b.final_obs, n, d, raw)),
-        final_mask: b.final_mask,
-    })
+    Ok(step_response(b, n, d, raw))
 }
 
 /// Batches from this size on await a stream's next request polling (see [`Gaps`]).
@@ -206,7 +197,7 @@ impl DrivelineEnv for DrivelineService {
                 },
             };
             if let Ok(step) = &result {
-                gaps.envs = step.rewards.len();
+                gaps.envs = step.observations.as_ref().and_then(|t| t.shape.first()).map_or(0, |&rows| rows as usize);
             }
             let more = result.is_ok().then_some((inbound, registry, stopping, gaps));
             Some((result.map(|s| pb::StepStreamResponse { step: Some(s) }), more))

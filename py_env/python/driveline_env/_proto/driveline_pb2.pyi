@@ -294,7 +294,7 @@ class StepRequest(_message.Message):
     def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ..., raw_tensors: _Optional[bool] = ...) -> None: ...
 
 class StepResponse(_message.Message):
-    __slots__ = ("observations", "rewards", "terminated", "truncated", "info", "final_observations", "final_mask")
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "info", "final_observations", "final_mask", "rewards_raw", "flags_raw")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
@@ -302,6 +302,8 @@ class StepResponse(_message.Message):
     INFO_FIELD_NUMBER: _ClassVar[int]
     FINAL_OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     FINAL_MASK_FIELD_NUMBER: _ClassVar[int]
+    REWARDS_RAW_FIELD_NUMBER: _ClassVar[int]
+    FLAGS_RAW_FIELD_NUMBER: _ClassVar[int]
     observations: Tensor
     rewards: _containers.RepeatedScalarFieldContainer[float]
     terminated: _containers.RepeatedScalarFieldContainer[bool]
@@ -309,7 +311,9 @@ class StepResponse(_message.Message):
     info: DoubleTensor
     final_observations: Tensor
     final_mask: _containers.RepeatedScalarFieldContainer[bool]
-    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Iterable[float]] = ..., terminated: _Optional[_Iterable[bool]] = ..., truncated: _Optional[_Iterable[bool]] = ..., info: _Optional[_Union[DoubleTensor, _Mapping]] = ..., final_observations: _Optional[_Union[Tensor, _Mapping]] = ..., final_mask: _Optional[_Iterable[bool]] = ...) -> None: ...
+    rewards_raw: bytes
+    flags_raw: bytes
+    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Iterable[float]] = ..., terminated: _Optional[_Iterable[bool]] = ..., truncated: _Optional[_Iterable[bool]] = ..., info: _Optional[_Union[DoubleTensor, _Mapping]] = ..., final_observations: _Optional[_Union[Tensor, _Mapping]] = ..., final_mask: _Optional[_Iterable[bool]] = ..., rewards_raw: _Optional[bytes] = ..., flags_raw: _Optional[bytes] = ...) -> None: ...
 
 class StepStreamRequest(_message.Message):
     __slots__ = ("step",)
