@@ -12,9 +12,9 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use driveline::batch::INFO_LEN;
+use driveline::channel::{self, Client, ConnectError, Tls};
 use driveline::client::RoundTrips;
 use driveline::proto as pb;
-use driveline::proto::driveline_env_client::DrivelineEnvClient;
 use driveline::tensor::{f32_tensor, step_outputs};
 use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::exceptions::{PyException, PyValueError};
@@ -23,7 +23,6 @@ use tokio::runtime::Runtime;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::{Ascii, MetadataValue};
-use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Code, Status, Streaming};
 
 use crate::{StepResult, to_2d};
@@ -71,7 +70,7 @@ struct Native {
     /// is often halted): measured, 15–25 % of `StepStream` throughput at N = 1024 and 20–40 µs
     /// of the round trip at N = 1. Between steps the [`Keeper`] drives the connection.
     rt: Arc<Runtime>,
-    client: DrivelineEnvClient<Channel>,
+    client: Client,
     batch_id: String,
     token: Option<MetadataValue<Ascii>>,
     /// Longest wait for one step's response.
@@ -255,22 +254,15 @@ impl PyStepStream {
             .map(|t| format!("Bearer {t}").parse::<MetadataValue<Ascii>>())
             .transpose()
             .map_err(|_| PyValueError::new_err("the auth token must be printable ASCII"))?;
-        let scheme = if tls { "https" } else { "http" };
-        let mut endpoint = Endpoint::from_shared(format!("{scheme}://{address}"))
-            .map_err(|e| PyValueError::new_err(format!("address {address:?}: {e}")))?
-            .connect_timeout(Duration::from_secs_f64(timeout))
-            .tcp_nodelay(true);
-        if tls {
-            let config = match ca_pem {
-                Some(pem) => ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)),
-                None => ClientTlsConfig::new().with_native_roots(),
-            };
-            endpoint = endpoint.tls_config(config).map_err(unavailable)?;
-        }
+        let tls = tls.then_some(Tls { ca_pem });
         let rt = Arc::new(tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(unavailable)?);
-        let channel = py.detach(|| rt.block_on(endpoint.connect())).map_err(|e| unavailable(chain(&e)))?;
-        // The limits of the grpcio channel in `remote.py`.
-        let client = DrivelineEnvClient::new(channel)
+        let client = py
+            .detach(|| rt.block_on(channel::connect(address, tls.as_ref(), Duration::from_secs_f64(timeout))))
+            .map_err(|e| match e {
+                ConnectError::Address(_) => PyValueError::new_err(e.to_string()),
+                ConnectError::Unreachable(_) => unavailable(e),
+            })?
+            // The limits of the grpcio channel in `remote.py`.
             .max_decoding_message_size(MAX_MESSAGE)
             .max_encoding_message_size(MAX_MESSAGE);
         let keeper = Keeper::start(rt.clone()).map_err(unavailable)?;

@@ -10,7 +10,6 @@
 
 use driveline::client::RoundTrips;
 use driveline::proto as pb;
-use driveline::proto::driveline_env_client::DrivelineEnvClient;
 
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -19,7 +18,8 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let task = args.next().unwrap_or_else(|| "TipIn-v0".into());
     let n: u32 = args.next().map_or(Ok(64), |s| s.parse())?;
 
-    let mut client = DrivelineEnvClient::connect(addr.clone()).await?;
+    let address = addr.strip_prefix("http://").unwrap_or(&addr);
+    let mut client = driveline::channel::connect(address, None, std::time::Duration::from_secs(10)).await?;
     let created = client
         .create_batch(pb::CreateBatchRequest { task: task.clone(), num_envs: n, seed: Some(0), config: None })
         .await?

@@ -9,6 +9,8 @@
 pub mod batch;
 pub mod cases;
 #[cfg(feature = "grpc")]
+pub mod channel;
+#[cfg(feature = "grpc")]
 pub mod client;
 pub mod compensator;
 mod cpu;

@@ -6,6 +6,7 @@
 use std::time::Duration;
 
 use driveline::batch::{BatchEnv, StepBuffers};
+use driveline::channel::{Client, ConnectError, Tls};
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
 use driveline::service::{ServeOptions, serve_on};
@@ -23,9 +24,12 @@ async fn start(opts: ServeOptions) -> String {
     format!("http://{addr}")
 }
 
-async fn client(addr: &str) -> DrivelineEnvClient<Channel> {
+/// A client over the crate's own connection (`driveline::channel`, the one the Python
+/// package's stream uses); the TLS test also serves tonic's `Channel`, and the Python tests grpcio.
+async fn client(addr: &str) -> Client {
+    let address = addr.strip_prefix("http://").unwrap();
     for _ in 0..50 {
-        if let Ok(c) = DrivelineEnvClient::connect(addr.to_owned()).await {
+        if let Ok(c) = driveline::channel::connect(address, None, Duration::from_secs(5)).await {
             return c;
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
@@ -94,8 +98,9 @@ fn assert_same(local: &Local, r: &pb::StepResponse, what: &str) {
 async fn parity_with_in_process_unary_and_streaming() {
     let addr = start(ServeOptions::default()).await;
     let mut c = client(&addr).await;
-    // 130 instances: the shared pool's parallel step and the stream's polling wait (`Gaps`).
-    for n in [7, 130] {
+    // 130 instances: the shared pool's parallel step and the stream's polling wait (`Gaps`);
+    // 1 500: responses of about 200 KB, frames far above HTTP/2's default 16 KiB.
+    for n in [7, 130, 1500] {
         for task in ["TipInRobust-v0", "SpeedTracking-v0"] {
             for streaming in [false, true] {
                 let created = c
@@ -514,7 +519,7 @@ async fn thirty_two_clients_under_load_lose_nothing() {
     assert_eq!(left.total_envs, 0);
 }
 
-async fn save(c: &mut DrivelineEnvClient<Channel>, id: &str) -> Result<Vec<u8>, tonic::Status> {
+async fn save(c: &mut Client, id: &str) -> Result<Vec<u8>, tonic::Status> {
     let mut chunks = c.save_batch(pb::SaveBatchRequest { batch_id: id.into() }).await?.into_inner();
     let mut bytes = Vec::new();
     let mut count = 0;
@@ -529,12 +534,7 @@ async fn save(c: &mut DrivelineEnvClient<Channel>, id: &str) -> Result<Vec<u8>, 
     Ok(bytes)
 }
 
-async fn restore(
-    c: &mut DrivelineEnvClient<Channel>,
-    id: &str,
-    bytes: &[u8],
-    chunk: usize,
-) -> Result<(), tonic::Status> {
+async fn restore(c: &mut Client, id: &str, bytes: &[u8], chunk: usize) -> Result<(), tonic::Status> {
     let msgs: Vec<pb::RestoreBatchRequest> = bytes
         .chunks(chunk)
         .enumerate()
@@ -634,7 +634,21 @@ async fn tls_serves_tls_clients_only() {
     let mut c = DrivelineEnvClient::new(channel);
     let spec = c.get_spec(pb::GetSpecRequest { task: "TipIn-v0".into(), config: None }).await.unwrap();
     assert_eq!(spec.into_inner().spec.unwrap().task, "TipIn-v0");
-    let plain = Channel::from_shared(addr).unwrap().connect().await;
+    // The crate's own connection, trusting the certificate, by name and by address.
+    let trusting = Tls { ca_pem: Some(cert.clone()) };
+    for host in ["localhost", "127.0.0.1"] {
+        let address = format!("{host}:{port}");
+        let mut c = driveline::channel::connect(&address, Some(&trusting), Duration::from_secs(5)).await.unwrap();
+        let spec = c.get_spec(pb::GetSpecRequest { task: "TipIn-v0".into(), config: None }).await.unwrap();
+        assert_eq!(spec.into_inner().spec.unwrap().task, "TipIn-v0", "{address}");
+    }
+    // The system's roots do not hold the test certificate.
+    let address = format!("localhost:{port}");
+    match driveline::channel::connect(&address, Some(&Tls::default()), Duration::from_secs(5)).await {
+        Err(ConnectError::Unreachable(m)) => assert!(m.contains("TLS") || m.contains("root certificates"), "{m}"),
+        other => panic!("a certificate outside the trusted roots was accepted: {:?}", other.map(|_| ())),
+    }
+    let plain = Channel::from_shared(addr.clone()).unwrap().connect().await;
     let refused = match plain {
         Err(_) => true,
         Ok(ch) => DrivelineEnvClient::new(ch)
@@ -643,4 +657,10 @@ async fn tls_serves_tls_clients_only() {
             .is_err(),
     };
     assert!(refused, "a plaintext client must not be served by a TLS server");
+    let plain = driveline::channel::connect(addr.strip_prefix("http://").unwrap(), None, Duration::from_secs(5)).await;
+    let refused = match plain {
+        Err(_) => true,
+        Ok(mut c) => c.get_spec(pb::GetSpecRequest { task: "TipIn-v0".into(), config: None }).await.is_err(),
+    };
+    assert!(refused, "nor the crate's own plaintext connection");
 }

@@ -125,8 +125,11 @@ pub async fn serve_on(
         }
         conn
     });
-    let mut builder =
-        tonic::transport::Server::builder().layer(tower::util::MapResponseLayer::new(too_large_is_resource_exhausted));
+    let mut builder = tonic::transport::Server::builder()
+        // Large action tensors in one frame, as the crate's client takes large responses
+        // (`channel::MAX_FRAME`); a client offering less is sent frames of its size.
+        .max_frame_size(crate::channel::MAX_FRAME)
+        .layer(tower::util::MapResponseLayer::new(too_large_is_resource_exhausted));
     if let Some(id) = &opts.tls {
         let identity = tonic::transport::Identity::from_pem(&id.cert_pem, &id.key_pem);
         builder = builder
