@@ -111,7 +111,7 @@ accuracy:
 
 # criterion: one 10 ms control period of one instance (README figure).
 bench-rust:
-	cargo bench -p driveline --bench step --bench batch --bench wire
+	cargo bench -p driveline --bench step --bench batch --bench wire --bench stream
 
 clean:
 	rm -rf $(STAMPS) $(VENV) target
