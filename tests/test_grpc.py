@@ -57,6 +57,21 @@ def test_parity_with_in_process(server: str, task: str, mode: str, stream: bool)
     remote.close()
 
 
+@pytest.mark.parametrize("stream", [True, False])
+def test_parity_of_a_large_batch(server: str, stream: bool) -> None:
+    """1 500 instances: responses of about 200 KB, in 1 MiB frames to the native client and in
+    HTTP/2's default 16 KiB ones to grpcio, the same numbers either way."""
+    backend = f"grpc://{server}" + ("" if stream else "?stream=0")
+    opts = {"episode_seconds": 0.1, "autoreset_mode": "same_step"}
+    local = DrivelineVectorEnv("TipIn-v0", 1500, **opts)
+    remote = DrivelineVectorEnv("TipIn-v0", 1500, backend=backend, **opts)
+    a, b = run(local, 25, 3), run(remote, 25, 3)
+    assert len(a) == len(b) > 1 + 25 * 4, "final observations came as well"
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    remote.close()
+
+
 @pytest.mark.parametrize("task", ["TipIn-v0", "SpeedTrackingRobust-v0"])
 def test_compensated_parity_with_in_process(server: str, task: str) -> None:
     opts = {"episode_seconds": 0.3, "compensator": True, "omega_b": 35.0}
