@@ -67,11 +67,6 @@ impl tower::Service<http::Request<Body>> for H2Channel {
 
     fn call(&mut self, mut req: http::Request<Body>) -> Self::Future {
         const AGENT: &str = concat!("driveline/", env!("CARGO_PKG_VERSION"));
-        if self.send.is_closed() {
-            return Box::pin(std::future::ready(Err(Status::unavailable(
-                "connection to the driveline server: closed (the server stopped or dropped it)",
-            ))));
-        }
         req.headers_mut().insert(http::header::USER_AGENT, http::HeaderValue::from_static(AGENT));
         let response = self.send.send_request(req);
         Box::pin(async move { response.await.map_err(unavailable) })
@@ -96,10 +91,9 @@ pub async fn connect(address: &str, tls: Option<&Tls>, timeout: Duration) -> Res
     let scheme = if tls.is_some() { "https" } else { "http" };
     let bad = || ConnectError::Address(address.to_owned());
     let origin: http::Uri = format!("{scheme}://{address}").parse().map_err(|_| bad())?;
-    let host = origin.host().filter(|h| !h.is_empty()).ok_or_else(bad)?;
-    if origin.port_u16().is_none() || origin.path() != "/" || address.contains('/') {
-        return Err(bad());
-    }
+    // The whole address is the authority (no path or query), with a host and a port.
+    let authority = origin.authority().filter(|a| a.as_str() == address && a.port_u16().is_some());
+    let host = authority.map(|a| a.host()).filter(|h| !h.is_empty()).ok_or_else(bad)?;
     let attempt = tokio::time::timeout(timeout, async {
         let tcp = TcpStream::connect(address).await.map_err(|e| format!("connecting to {address}: {e}"))?;
         // Lock-step exchanges: every message is awaited by the other side.
@@ -220,7 +214,16 @@ mod tests {
 
     #[tokio::test(flavor = "current_thread")]
     async fn addresses_are_host_and_port() {
-        for bad in ["localhost", "http://localhost:50051", "localhost:50051/x", ":50051", "localhost:port", ""] {
+        let bad = [
+            "localhost",
+            "http://localhost:50051",
+            "localhost:50051/x",
+            "localhost:1?x",
+            ":50051",
+            "localhost:port",
+            "",
+        ];
+        for bad in bad {
             match connect(bad, None, Duration::from_secs(1)).await {
                 Err(ConnectError::Address(a)) => assert_eq!(a, bad),
                 other => panic!("{bad:?}: {:?}", other.map(|_| ())),
