@@ -61,9 +61,16 @@ def test_make_vec_with_vector_entry_point() -> None:
     assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     obs, info = venv.reset(seed=3)
     assert obs.shape == (8, 7) and obs.dtype == np.float32
-    obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
-    assert rew.shape == (8,) and term.dtype == np.bool_ and set(driveline_env.info_names()) <= set(info)
+    actions = venv.action_space.sample()
+    obs, rew, term, trunc, info = venv.step(actions)
+    names = driveline_env.info_names()
+    assert rew.shape == (8,) and term.dtype == np.bool_ and set(info) == set(names) | {"_" + n for n in names}
     assert info["_accel"].all()
+    # Each column under its own name: instance 2 is a DrivelineEnv reset with seed 3 + 2.
+    single = DrivelineEnv("TipIn-v0")
+    single.reset(seed=5)
+    info_2 = single.step(actions[2])[4]
+    assert {n: float(info[n][2]) for n in names} == info_2
 
 
 def rollout(env: gym.Env, seed: int, steps: int) -> tuple[np.ndarray, np.ndarray]:

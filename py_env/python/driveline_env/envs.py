@@ -144,7 +144,8 @@ class DrivelineVectorEnv(VectorEnv):
         self.observation_names: list[str] = self.spec_dict["observation"]["names"]
         self.info_names: list[str] = self.spec_dict["info_fields"]
         self._mask_names = ["_" + name for name in self.info_names]
-        self._all = np.ones(self.num_envs, dtype=bool)
+        # Every step's info dict starts as a copy of this one: every instance has every field.
+        self._all_infos: dict[str, Any] = dict.fromkeys(self._mask_names, np.ones(self.num_envs, dtype=bool))
 
     @property
     def config(self) -> dict[str, Any]:
@@ -171,7 +172,7 @@ class DrivelineVectorEnv(VectorEnv):
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         obs, reward, terminated, truncated, info, finals = self._batch.step(as_actions(actions, self.num_envs))
-        infos = self._infos(info, self._all)
+        infos = self._infos(info, self._all_infos)
         if finals is not None and finals[1].any():
             final_obs, final_mask = finals
             objs = np.full(self.num_envs, None, dtype=object)
@@ -179,15 +180,16 @@ class DrivelineVectorEnv(VectorEnv):
                 objs[i] = final_obs[i]
             infos["final_obs"] = objs
             infos["_final_obs"] = final_mask
-            infos["final_info"] = self._infos(info, final_mask)
+            infos["final_info"] = self._infos(info, dict.fromkeys(self._mask_names, final_mask))
             infos["_final_info"] = final_mask
         return obs, reward, terminated, truncated, infos
 
-    def _infos(self, info: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
-        # Columns as views of the step's info array; a dict built whole (a third of the time of
-        # a loop setting both keys of each field).
-        out: dict[str, Any] = dict.fromkeys(self._mask_names, mask)
-        out.update(zip(self.info_names, info.T, strict=True))
+    def _infos(self, info: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, Any]:
+        # Columns as views of the step's info array, added to a copy of a dict of the masks: half
+        # the time of building that dict anew with a strict zip (2.6 → 1.3 µs for 12 fields). The
+        # engine writes one column per name of the spec (`test_make_vec_with_vector_entry_point`).
+        out = masks.copy()
+        out.update(zip(self.info_names, info.T, strict=False))
         return out
 
     def get_state(self) -> bytes:
