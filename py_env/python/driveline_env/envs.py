@@ -172,7 +172,7 @@ class DrivelineVectorEnv(VectorEnv):
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         obs, reward, terminated, truncated, info, finals = self._batch.step(as_actions(actions, self.num_envs))
-        infos = self._infos(info, self._all_infos)
+        infos = self._with_columns(self._all_infos.copy(), info)
         if finals is not None and finals[1].any():
             final_obs, final_mask = finals
             objs = np.full(self.num_envs, None, dtype=object)
@@ -180,17 +180,17 @@ class DrivelineVectorEnv(VectorEnv):
                 objs[i] = final_obs[i]
             infos["final_obs"] = objs
             infos["_final_obs"] = final_mask
-            infos["final_info"] = self._infos(info, dict.fromkeys(self._mask_names, final_mask))
+            infos["final_info"] = self._with_columns(dict.fromkeys(self._mask_names, final_mask), info)
             infos["_final_info"] = final_mask
         return obs, reward, terminated, truncated, infos
 
-    def _infos(self, info: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, Any]:
-        # Columns as views of the step's info array, added to a copy of a dict of the masks: half
-        # the time of building that dict anew with a strict zip (2.6 → 1.3 µs for 12 fields). The
-        # engine writes one column per name of the spec (`test_make_vec_with_vector_entry_point`).
-        out = masks.copy()
-        out.update(zip(self.info_names, info.T, strict=False))
-        return out
+    def _with_columns(self, masks: dict[str, Any], info: np.ndarray) -> dict[str, Any]:
+        # The step's info columns as views, added to a fresh dict of the masks (a copy of the
+        # all-true one each step: half the time of building it anew with a strict zip, 2.6 → 1.3 µs
+        # for 12 fields). The engine writes one column per name of the spec
+        # (`test_make_vec_with_vector_entry_point`).
+        masks.update(zip(self.info_names, info.T, strict=False))
+        return masks
 
     def get_state(self) -> bytes:
         """The complete state of every instance (plant, RNG, episode clock, scenario, actuator and
