@@ -9,7 +9,14 @@ use serde_json::json;
 
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("batch_step");
-    for (task, options) in [("TipIn-v0", json!({})), ("TipIn-v0+comp", json!({"compensator": true}))] {
+    // One 10 ms substep a period samples the reward at 100 Hz, not the task's 1 kHz: the bound of
+    // what a cheaper treatment of the quiet substeps could gain.
+    let tasks = [
+        ("TipIn-v0", json!({})),
+        ("TipIn-v0+comp", json!({"compensator": true})),
+        ("TipIn-v0 substep=10ms", json!({"substep": 0.01})),
+    ];
+    for (task, options) in tasks {
         for (n, threads) in [(1, 1), (1024, 1), (1024, 2), (4096, 1), (4096, 2)] {
             let mut env = BatchEnv::new("TipIn-v0", n, Some(0), &options, Some(threads)).unwrap();
             let mut buf = StepBuffers::for_env(&env);
