@@ -9,8 +9,8 @@ use serde_json::json;
 
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("batch_step");
-    // One 10 ms substep a period samples the reward at 100 Hz, not the task's 1 kHz: the bound of
-    // what a cheaper treatment of the quiet substeps could gain.
+    // One 10 ms substep a period samples the reward at 100 Hz, not the task's 1 kHz (and holds the
+    // lagged torque over 10 ms): not a task, the bound of what cheaper quiet substeps could gain.
     let tasks = [
         ("TipIn-v0", json!({})),
         ("TipIn-v0+comp", json!({"compensator": true})),
