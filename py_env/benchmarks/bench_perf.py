@@ -307,10 +307,10 @@ def main() -> int:
     ratio = g["stream_1024"] / g["inproc_1024"]
     row(
         "gRPC StepStream N=1024 vs in-process",
-        f"{ratio:.0%}",
+        f"{ratio:.1%}",  # a decimal: "50%" that reads not met helps no one
         "≥ 50 %",
         f"in-process {g['inproc_1024'] / 1e6:.2f} M/s; server --io-threads 2: "
-        f"{g['stream_1024_io2'] / g['inproc_1024']:.0%}",
+        f"{g['stream_1024_io2'] / g['inproc_1024']:.1%}",
         ratio >= 0.5,
     )
     if "rtt_1_us_rust" in g:
