@@ -129,6 +129,39 @@ def test_gym_make_and_sb3_over_grpc(server: str) -> None:
     venv.close()
 
 
+@pytest.mark.parametrize("stream", [True, False])
+def test_sb3_info_fields_are_the_columns_the_server_sends(server: str, stream: bool) -> None:
+    """``info_fields`` go to the server, whose responses carry only those info columns (none for
+    ``()``); the info dicts are the in-process ones, and a bad selection is a ValueError on both
+    backends."""
+    backend = f"grpc://{server}" + ("" if stream else "?stream=0")
+    for fields in [("jerk_peak", "accel"), ()]:
+        venv = DrivelineVecEnv("TipIn-v0", n_envs=3, seed=5, backend=backend, info_fields=fields, episode_seconds=0.05)
+        ref = DrivelineVecEnv("TipIn-v0", n_envs=3, seed=5, info_fields=fields, episode_seconds=0.05)
+        assert venv._batch.info_fields == list(fields) and len(ref._batch.info_fields) == len(ref.info_names)
+        np.testing.assert_array_equal(venv.reset(), ref.reset())
+        ends = 0
+        for k in range(8):  # over an episode's end (5 steps)
+            actions = np.full((3, 1), 0.2 * k - 0.7)
+            ra, rb = venv.step(actions), ref.step(actions)
+            for x, y in zip(ra[:3], rb[:3], strict=True):
+                np.testing.assert_array_equal(x, y)
+            for ia, ib in zip(ra[3], rb[3], strict=True):
+                assert ia.keys() == ib.keys() and set(fields) <= ia.keys()
+                for key in ia:
+                    np.testing.assert_array_equal(ia[key], ib[key])
+            ends += int(ra[2].sum())
+        assert ends == 3
+        info = venv._batch.step(np.zeros(3, dtype=np.float32))[4]
+        assert info.shape == (3, len(fields)) and info.dtype == np.float64
+        venv.close()
+    bad_selections = [(["accel", "nope"], r"unknown info field\(s\) \['nope'\]"), (["accel"] * 2, "twice")]
+    for bad, match in [*bad_selections, ("accel", "string")]:
+        for b in (backend, None):
+            with pytest.raises(ValueError, match=match):
+                DrivelineVecEnv("TipIn-v0", n_envs=2, backend=b, info_fields=bad)
+
+
 def test_errors_become_python_exceptions(server: str) -> None:
     backend = f"grpc://{server}"
     with pytest.raises(ValueError, match="Ks"):

@@ -123,12 +123,15 @@ def grpc_figures(t: float) -> dict[str, float]:
         local = _core.BatchEnv("TipIn-v0", n, 0, "{}", None)
         local.reset(None, None)
         remotes = [RemoteBatch(a, "TipIn-v0", n, {}, seed=0, stream=True) for a in (address, address_2)]
+        # Context: a client that reads no info (SB3's learners), whose responses carry none.
+        remotes.append(RemoteBatch(address, "TipIn-v0", n, {}, seed=0, stream=True, info_fields=[]))
         for r in remotes:
             r.reset()
         # Interleaved, best of three each (see `best`).
         steps = [local.step] + [r.step for r in remotes]
         runs = [[rate(lambda k, step=step: step(acts[k % 32]), n, t / 2) for step in steps] for _ in range(3)]
-        out["inproc_1024"], out["stream_1024"], out["stream_1024_io2"] = (max(r[i] for r in runs) for i in range(3))
+        names = ("inproc_1024", "stream_1024", "stream_1024_io2", "stream_1024_noinfo")
+        out.update({name: max(r[i] for r in runs) for i, name in enumerate(names)})
         for r in remotes:
             r.close()
         out["rtt_1_us"] = median_rtt_us(address, stream=True, steps=max(200, int(t * 1000)))
@@ -310,7 +313,8 @@ def main() -> int:
         f"{ratio:.1%}",  # a decimal: "50%" that reads not met helps no one
         "≥ 50 %",
         f"in-process {g['inproc_1024'] / 1e6:.2f} M/s; server --io-threads 2: "
-        f"{g['stream_1024_io2'] / g['inproc_1024']:.1%}",
+        f"{g['stream_1024_io2'] / g['inproc_1024']:.1%}; no info columns (info_fields=[]): "
+        f"{g['stream_1024_noinfo'] / g['inproc_1024']:.1%}",
         ratio >= 0.5,
     )
     if "rtt_1_us_rust" in g:

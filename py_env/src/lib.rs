@@ -241,6 +241,13 @@ impl PyBatchEnv {
         spec_json(self.inner.config()).to_string()
     }
 
+    /// The names of the info columns `step` returns: all of them, in the spec's order (the gRPC
+    /// backend's batches may carry a selection).
+    #[getter]
+    fn info_fields(&self) -> Vec<&'static str> {
+        INFO_FIELDS.iter().map(|f| f.0).collect()
+    }
+
     fn __repr__(&self) -> String {
         format!("BatchEnv(task={:?}, num_envs={}, threads={})", self.task(), self.num_envs(), self.threads())
     }

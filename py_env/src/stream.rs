@@ -44,6 +44,8 @@ pub struct PyStepStream {
     inner: Mutex<Option<Native>>,
     num_envs: usize,
     obs_dim: usize,
+    /// Info columns per response.
+    info_cols: usize,
     /// The process that connected: threads do not survive a fork, so a forked child's copy must
     /// neither step nor wait for the connection's keeper thread when it is dropped.
     pid: u32,
@@ -80,6 +82,8 @@ struct Native {
     open: Option<(mpsc::Sender<pb::StepStreamRequest>, Streaming<pb::StepStreamResponse>)>,
     /// Short round trips are awaited polling the socket, not asleep (see [`RoundTrips`]).
     round_trips: RoundTrips,
+    /// The info columns asked for (`None`: all).
+    info: Option<pb::InfoSelection>,
 }
 
 /// Interval at which [`Keeper`] lets the connection catch up between steps.
@@ -128,7 +132,7 @@ impl Drop for Keeper {
 
 impl Native {
     fn exchange(&mut self, actions: Vec<f32>) -> Result<pb::StepResponse, Status> {
-        let Native { rt, client, batch_id, token, timeout, open, round_trips, .. } = self;
+        let Native { rt, client, batch_id, token, timeout, open, round_trips, info, .. } = self;
         let n = actions.len();
         let request = pb::StepStreamRequest {
             // Raw tensors both ways: one copy per tensor instead of one protobuf field per value.
@@ -136,6 +140,7 @@ impl Native {
                 batch_id: batch_id.clone(),
                 actions: Some(f32_tensor(actions, n, 1, true)),
                 raw_tensors: true,
+                info: info.clone(),
             }),
         };
         let result = rt.block_on(async {
@@ -232,9 +237,10 @@ impl PyStepStream {
     /// Connects to `address` (HOST:PORT) for the batch `batch_id` of `num_envs` instances with
     /// `obs_dim` observation channels. `tls` connects over TLS, trusting `ca_pem` (PEM bytes) or
     /// else the system's roots; `token` is sent as a bearer token; `timeout` [s] bounds the wait
-    /// for each step.
+    /// for each step; `info_fields`, if given, are the info columns each step's response carries
+    /// (names the server checks), else all of them.
     #[new]
-    #[pyo3(signature = (address, batch_id, num_envs, obs_dim, timeout, tls=false, ca_pem=None, token=None))]
+    #[pyo3(signature = (address, batch_id, num_envs, obs_dim, timeout, tls=false, ca_pem=None, token=None, info_fields=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -246,6 +252,7 @@ impl PyStepStream {
         tls: bool,
         ca_pem: Option<Vec<u8>>,
         token: Option<&str>,
+        info_fields: Option<Vec<String>>,
     ) -> PyResult<Self> {
         if !(timeout.is_finite() && timeout > 0.0) {
             return Err(PyValueError::new_err(format!("timeout must be a positive number of seconds, got {timeout}")));
@@ -275,8 +282,10 @@ impl PyStepStream {
             timeout: Duration::from_secs_f64(timeout),
             open: None,
             round_trips: RoundTrips::new(),
+            info: info_fields.map(|fields| pb::InfoSelection { fields }),
         };
-        Ok(Self { inner: Mutex::new(Some(native)), num_envs, obs_dim, pid: std::process::id() })
+        let info_cols = native.info.as_ref().map_or(INFO_LEN, |s| s.fields.len());
+        Ok(Self { inner: Mutex::new(Some(native)), num_envs, obs_dim, info_cols, pid: std::process::id() })
     }
 
     /// One step of the batch: `actions` (float32, one per instance) in, and the in-process
@@ -289,8 +298,8 @@ impl PyStepStream {
             inner.as_mut().map(|native| native.exchange(actions))
         });
         let r = response.ok_or_else(|| unavailable("the step stream is closed"))?.map_err(|s| rpc_err(&s))?;
-        let (n, d) = (self.num_envs, self.obs_dim);
-        let b = step_outputs(r, n, d)
+        let (n, d, k) = (self.num_envs, self.obs_dim, self.info_cols);
+        let b = step_outputs(r, n, d, k)
             .map_err(|e| RpcError::new_err(("INTERNAL", format!("malformed step response: {e}"))))?;
         let finals = if b.final_mask.is_empty() {
             None
@@ -302,7 +311,7 @@ impl PyStepStream {
             b.reward.into_pyarray(py),
             b.terminated.into_pyarray(py),
             b.truncated.into_pyarray(py),
-            to_2d(py, b.info, n, INFO_LEN)?,
+            to_2d(py, b.info, n, k)?,
             finals,
         ))
     }

@@ -57,6 +57,7 @@ impl Stepper {
             batch_id: self.batch_id.clone(),
             actions: Some(f32_tensor(actions, N, 1, true)),
             raw_tensors: true,
+            info: None,
         };
         let Self { tx, responses, trips, .. } = self;
         trips

@@ -7,7 +7,7 @@
 //! `cargo bench -p driveline --bench wire`
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use driveline::batch::{BatchEnv, StepBuffers};
+use driveline::batch::{BatchEnv, INFO_LEN, StepBuffers};
 use driveline::proto as pb;
 use driveline::tensor::{step_outputs, step_response};
 use prost::Message;
@@ -32,12 +32,12 @@ fn bench(c: &mut Criterion) {
         final_mask: o.final_mask.clone(),
         rewards_raw: Bytes::new(),
         flags_raw: Bytes::new(),
-        ..step_response(o, n, d, true)
+        ..step_response(o, n, d, INFO_LEN, true)
     };
     let forms: [(&str, &dyn Fn(StepBuffers) -> pb::StepResponse); 3] = [
-        ("all packed (baseline)", &|o| step_response(o, n, d, false)),
+        ("all packed (baseline)", &|o| step_response(o, n, d, INFO_LEN, false)),
         ("tensors raw (baseline)", &tensors_raw),
-        ("raw", &|o| step_response(o, n, d, true)),
+        ("raw", &|o| step_response(o, n, d, INFO_LEN, true)),
     ];
     for (form, make) in forms {
         let mut buf = Vec::with_capacity(1 << 20);
@@ -57,7 +57,7 @@ fn bench(c: &mut Criterion) {
         });
         // The decoded message's values as the output vectors (what the native client hands NumPy).
         group.bench_function(BenchmarkId::new("decode and unpack", form), |b| {
-            b.iter(|| step_outputs(pb::StepResponse::decode(bytes.clone()).unwrap(), n, d).unwrap())
+            b.iter(|| step_outputs(pb::StepResponse::decode(bytes.clone()).unwrap(), n, d, INFO_LEN).unwrap())
         });
     }
     group.finish();

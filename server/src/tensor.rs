@@ -7,7 +7,7 @@
 
 use prost::bytes::Bytes;
 
-use crate::batch::{INFO_LEN, StepBuffers};
+use crate::batch::StepBuffers;
 use crate::proto as pb;
 
 /// Bits of a step response's `flags_raw` byte.
@@ -15,13 +15,14 @@ const TERMINATED: u8 = 1;
 const TRUNCATED: u8 = 2;
 const FINAL: u8 = 4;
 
-/// A step's outputs for a batch of `n` instances with `d` observation channels as a
-/// `StepResponse`: tensors and per-instance values in their `raw` forms if `raw`. Final
-/// observations are sent when the buffers hold them (same-step autoreset).
-pub fn step_response(b: StepBuffers, n: usize, d: usize, raw: bool) -> pb::StepResponse {
+/// A step's outputs for a batch of `n` instances with `d` observation channels and `k` info
+/// columns (`b.info` is `n × k`: [`INFO_LEN`](crate::batch::INFO_LEN), or a selection's) as a `StepResponse`: tensors and
+/// per-instance values in their `raw` forms if `raw`. Final observations are sent when the
+/// buffers hold them (same-step autoreset).
+pub fn step_response(b: StepBuffers, n: usize, d: usize, k: usize, raw: bool) -> pb::StepResponse {
     let mut r = pb::StepResponse {
         observations: Some(f32_tensor(b.obs, n, d, raw)),
-        info: Some(f64_tensor(b.info, n, INFO_LEN, raw)),
+        info: Some(f64_tensor(b.info, n, k, raw)),
         final_observations: (!b.final_mask.is_empty()).then(|| f32_tensor(b.final_obs, n, d, raw)),
         ..Default::default()
     };
@@ -41,10 +42,10 @@ pub fn step_response(b: StepBuffers, n: usize, d: usize, raw: bool) -> pb::StepR
 }
 
 /// The outputs a `StepResponse` carries for a batch of `n` instances with `d` observation
-/// channels, whichever form each came in; an error says what is malformed or does not match
-/// the batch. `final_obs` and `final_mask` are empty when the response has no final
-/// observations.
-pub fn step_outputs(r: pb::StepResponse, n: usize, d: usize) -> Result<StepBuffers, String> {
+/// channels and `k` info columns, whichever form each came in; an error says what is malformed
+/// or does not match the batch. `final_obs` and `final_mask` are empty when the response has no
+/// final observations.
+pub fn step_outputs(r: pb::StepResponse, n: usize, d: usize, k: usize) -> Result<StepBuffers, String> {
     let obs = f32_values(r.observations.ok_or("no observations")?).map_err(|e| format!("observations: {e}"))?;
     let info = f64_values(r.info.ok_or("no info")?).map_err(|e| format!("info: {e}"))?;
     let reward = decode(r.rewards, &r.rewards_raw, f64::from_le_bytes).map_err(|e| format!("rewards: {e}"))?;
@@ -70,10 +71,10 @@ pub fn step_outputs(r: pb::StepResponse, n: usize, d: usize) -> Result<StepBuffe
         && reward.len() == n
         && terminated.len() == n
         && truncated.len() == n
-        && info.len() == n * INFO_LEN
+        && info.len() == n * k
         && finals_fit;
     if !fit {
-        return Err(format!("sizes do not match a batch of {n} with {d} observation channels"));
+        return Err(format!("sizes do not match a batch of {n} with {d} observation channels and {k} info columns"));
     }
     Ok(StepBuffers { obs, reward, terminated, truncated, info, final_obs: finals.unwrap_or_default(), final_mask })
 }
@@ -151,6 +152,7 @@ fn decode<T, const W: usize>(data: Vec<T>, raw: &[u8], f: fn([u8; W]) -> T) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::batch::INFO_LEN;
 
     #[test]
     fn both_forms_carry_the_same_bits() {
@@ -189,7 +191,7 @@ mod tests {
         for same_step in [false, true] {
             for raw in [false, true] {
                 let b = buffers(same_step);
-                let r = step_response(b.clone(), 3, 2, raw);
+                let r = step_response(b.clone(), 3, 2, INFO_LEN, raw);
                 assert_eq!(r.rewards.is_empty(), raw);
                 assert_eq!(r.rewards_raw.len(), if raw { 24 } else { 0 });
                 assert_eq!((r.flags_raw.is_empty(), r.terminated.is_empty()), (!raw, raw));
@@ -198,7 +200,7 @@ mod tests {
                     let fin = if same_step { FINAL } else { 0 };
                     assert_eq!(&r.flags_raw[..], &[TERMINATED | fin, TRUNCATED, TERMINATED | TRUNCATED | fin]);
                 }
-                let got = step_outputs(r, 3, 2).unwrap();
+                let got = step_outputs(r, 3, 2, INFO_LEN).unwrap();
                 let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&got.reward), bits(&b.reward), "same_step={same_step} raw={raw}");
                 assert_eq!(bits(&got.info), bits(&b.info));
@@ -209,10 +211,23 @@ mod tests {
     }
 
     #[test]
+    fn a_selection_of_info_columns_makes_the_round_trip() {
+        for raw in [false, true] {
+            for k in [0, 2] {
+                let mut b = buffers(false);
+                b.info = (0..3 * k).map(|i| i as f64 + 0.5).collect();
+                let r = step_response(b.clone(), 3, 2, k, raw);
+                assert_eq!(r.info.as_ref().unwrap().shape, vec![3, k as u32]);
+                assert_eq!(step_outputs(r, 3, 2, k).unwrap(), b, "k={k} raw={raw}");
+            }
+        }
+    }
+
+    #[test]
     fn malformed_step_responses_are_errors() {
-        let raw = || step_response(buffers(false), 3, 2, true);
-        let err = |r: pb::StepResponse| step_outputs(r, 3, 2).unwrap_err();
-        assert!(step_outputs(raw(), 3, 2).is_ok());
+        let raw = || step_response(buffers(false), 3, 2, INFO_LEN, true);
+        let err = |r: pb::StepResponse| step_outputs(r, 3, 2, INFO_LEN).unwrap_err();
+        assert!(step_outputs(raw(), 3, 2, INFO_LEN).is_ok());
         let mut r = raw();
         r.rewards = vec![1.0; 3];
         assert!(err(r).contains("rewards: both"));
@@ -231,7 +246,8 @@ mod tests {
         let mut r = raw();
         r.rewards_raw = vec![0; 20].into();
         assert!(err(r).contains("rewards: raw holds 20 bytes"));
-        assert!(step_outputs(raw(), 4, 2).unwrap_err().contains("batch of 4"));
+        assert!(step_outputs(raw(), 4, 2, INFO_LEN).unwrap_err().contains("batch of 4"));
+        assert!(step_outputs(raw(), 3, 2, 2).unwrap_err().contains("and 2 info columns"));
         assert!(err(pb::StepResponse::default()).contains("no observations"));
     }
 

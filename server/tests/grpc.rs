@@ -5,11 +5,12 @@
 
 use std::time::Duration;
 
-use driveline::batch::{BatchEnv, StepBuffers};
+use driveline::batch::{BatchEnv, INFO_LEN, StepBuffers};
 use driveline::channel::{Client, ConnectError, Tls};
 use driveline::proto as pb;
 use driveline::proto::driveline_env_client::DrivelineEnvClient;
 use driveline::service::{ServeOptions, serve_on};
+use driveline::tasks::info_index;
 use driveline::tensor::{f32_tensor, f32_values, step_outputs};
 use serde_json::json;
 use tokio_stream::StreamExt;
@@ -79,15 +80,20 @@ impl Local {
 }
 
 /// The response's values against the in-process step's, bit for bit, whichever tensor form
-/// (`data` or `raw`) they came in.
-fn assert_same(local: &Local, r: &pb::StepResponse, what: &str) {
+/// (`data` or `raw`) they came in; its info holds the columns `selection` asked for.
+fn assert_same(local: &Local, r: &pb::StepResponse, selection: Option<&pb::InfoSelection>, what: &str) {
     let b = &local.out;
-    let got = step_outputs(r.clone(), b.reward.len(), local.env.obs_dim()).unwrap();
+    let columns: Vec<usize> = match selection {
+        Some(s) => s.fields.iter().map(|f| info_index(f).unwrap()).collect(),
+        None => (0..INFO_LEN).collect(),
+    };
+    let got = step_outputs(r.clone(), b.reward.len(), local.env.obs_dim(), columns.len()).unwrap();
     assert_eq!(got.obs, b.obs, "{what}: observations");
     assert_eq!(got.reward, b.reward, "{what}: rewards");
     assert_eq!(got.terminated, b.terminated, "{what}: terminated");
     assert_eq!(got.truncated, b.truncated, "{what}: truncated");
-    assert_eq!(got.info, b.info, "{what}: info");
+    let want: Vec<f64> = b.info.chunks(INFO_LEN).flat_map(|row| columns.iter().map(|&c| row[c])).collect();
+    assert_eq!(got.info, want, "{what}: info");
     assert_eq!(got.final_mask, b.final_mask, "{what}: final mask");
     if b.final_mask.iter().any(|m| *m) {
         assert_eq!(got.final_obs, b.final_obs, "{what}: final obs");
@@ -121,12 +127,19 @@ async fn parity_with_in_process_unary_and_streaming() {
                 local.env.reset(None, None, &mut obs).unwrap();
                 assert_eq!(reset.into_inner().observations.unwrap().data, obs);
                 let steps = 60; // over two autoresets
-                // Both tensor forms: raw responses on odd steps, raw actions on every third.
+                // Both tensor forms: raw responses on odd steps, raw actions on every third; some
+                // steps select info columns (two out of order, or none).
+                let selection = |k: usize| match k % 5 {
+                    2 => Some(pb::InfoSelection { fields: vec!["jerk_peak".into(), "accel".into()] }),
+                    4 => Some(pb::InfoSelection { fields: vec![] }),
+                    _ => None,
+                };
                 let requests: Vec<pb::StepRequest> = (0..steps)
                     .map(|k| pb::StepRequest {
                         batch_id: id.clone(),
                         actions: Some(f32_tensor((0..n).map(|i| action(k, i)).collect(), n, 1, k % 3 == 0)),
                         raw_tensors: k % 2 == 1,
+                        info: selection(k),
                     })
                     .collect();
                 let responses: Vec<pb::StepResponse> = if streaming {
@@ -141,7 +154,16 @@ async fn parity_with_in_process_unary_and_streaming() {
                     out
                 } else {
                     let mut out = Vec::new();
-                    for r in &requests {
+                    for (k, r) in requests.iter().enumerate() {
+                        if k % 7 == 3 {
+                            // A selection with an unknown name steps nothing (the parity below
+                            // would break).
+                            let fields = vec!["accel".into(), "nope".into()];
+                            let bad = pb::StepRequest { info: Some(pb::InfoSelection { fields }), ..r.clone() };
+                            let e = c.step(bad).await.unwrap_err();
+                            assert_eq!(e.code(), Code::InvalidArgument);
+                            assert!(e.message().contains("unknown info field \"nope\""), "{}", e.message());
+                        }
                         out.push(c.step(r.clone()).await.unwrap().into_inner());
                     }
                     out
@@ -150,10 +172,16 @@ async fn parity_with_in_process_unary_and_streaming() {
                 let mut ended = 0;
                 for (k, r) in responses.iter().enumerate() {
                     local.step(&f32_values(requests[k].actions.clone().unwrap()).unwrap());
-                    assert_same(&local, r, &format!("{task} n={n} streaming={streaming} step {k}"));
+                    let what = format!("{task} n={n} streaming={streaming} step {k}");
+                    assert_same(&local, r, requests[k].info.as_ref(), &what);
                     let raw = requests[k].raw_tensors;
                     assert_eq!(r.observations.as_ref().unwrap().raw.is_empty(), !raw, "step {k}: form of observations");
-                    assert_eq!(r.info.as_ref().unwrap().data.is_empty(), raw, "step {k}: form of info");
+                    let info = r.info.as_ref().unwrap();
+                    if info.shape[1] > 0 {
+                        assert_eq!(info.data.is_empty(), raw, "step {k}: form of info");
+                    } else {
+                        assert!(info.data.is_empty() && info.raw.is_empty(), "step {k}: no info columns, no values");
+                    }
                     assert_eq!(r.rewards_raw.is_empty(), !raw, "step {k}: form of rewards");
                     assert_eq!(r.flags_raw.is_empty(), !raw, "step {k}: form of flags");
                     assert_eq!(r.truncated.is_empty(), raw, "step {k}: form of flags");
@@ -200,11 +228,17 @@ async fn errors_map_to_status_codes_and_spare_other_batches() {
         actions: Some(pb::Tensor { shape: vec![4, 1], data, raw: raw.into() }),
         ..Default::default()
     };
+    let select = |fields: &[&str]| pb::StepRequest {
+        info: Some(pb::InfoSelection { fields: fields.iter().map(|f| f.to_string()).collect() }),
+        ..raw(vec![], vec![0; 16])
+    };
     for (req, needle) in [
         (raw(vec![0.0; 4], vec![0; 16]), "both data and raw"),
         (raw(vec![], vec![0; 15]), "15 bytes"),
         (raw(vec![], vec![0; 12]), "actions"),
         (raw(vec![], [0.0f32, 0.0, f32::NAN, 0.0].iter().flat_map(|v| v.to_le_bytes()).collect()), "finite"),
+        (select(&["Accel"]), "unknown info field \"Accel\" (known: track_error_sq, jerk_rms_sq, "),
+        (select(&["jerk_peak", "accel", "jerk_peak"]), "\"jerk_peak\" is selected twice"),
     ] {
         let e = code(c.step(req).await);
         assert_eq!(e.code(), Code::InvalidArgument);
@@ -310,7 +344,7 @@ async fn eight_concurrent_clients_get_correct_results() {
                     .unwrap()
                     .into_inner();
                 local.step(&data);
-                assert_same(&local, &r, &format!("client {k} step {s}"));
+                assert_same(&local, &r, None, &format!("client {k} step {s}"));
             }
             c.close_batch(pb::CloseBatchRequest { batch_id: id }).await.unwrap();
         }));
@@ -495,7 +529,7 @@ async fn thirty_two_clients_under_load_lose_nothing() {
                         .unwrap()
                         .into_inner();
                     local.step(&data);
-                    assert_same(&local, &r, &format!("client {client_id} round {round} step {k}"));
+                    assert_same(&local, &r, None, &format!("client {client_id} round {round} step {k}"));
                     served += 1;
                 }
                 c.close_batch(pb::CloseBatchRequest { batch_id: id }).await.unwrap();
@@ -607,8 +641,8 @@ async fn a_batch_saved_on_one_server_continues_bit_exactly_on_another() {
         let ra = ca.step(step(&ida, k)).await.unwrap().into_inner();
         let rb = cb.step(step(&idb, k)).await.unwrap().into_inner();
         local.step(&step(&ida, k).actions.unwrap().data);
-        assert_same(&local, &ra, &format!("saved batch, step {k}"));
-        assert_same(&local, &rb, &format!("restored batch, step {k}"));
+        assert_same(&local, &ra, None, &format!("saved batch, step {k}"));
+        assert_same(&local, &rb, None, &format!("restored batch, step {k}"));
     }
 }
 

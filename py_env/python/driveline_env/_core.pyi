@@ -40,9 +40,11 @@ class StepStream:
         tls: bool = False,
         ca_pem: bytes | None = None,
         token: str | None = None,
+        info_fields: list[str] | None = None,
     ) -> None:
         """Connects to ``address`` (HOST:PORT); over TLS trusting ``ca_pem`` or the system's roots;
-        ``token`` is sent as a bearer token; ``timeout`` [s] bounds each step's wait.
+        ``token`` is sent as a bearer token; ``timeout`` [s] bounds each step's wait;
+        ``info_fields`` are the info columns each step's response carries (``None``: all).
 
         :raises ValueError: bad address, timeout or token.
         :raises RpcError: the connection fails (``UNAVAILABLE``).
@@ -108,6 +110,9 @@ class BatchEnv:
     @property
     def spec(self) -> str:
         """Task specification (spaces, info fields, configuration), JSON."""
+    @property
+    def info_fields(self) -> list[str]:
+        """Names of the info columns ``step`` returns (all of the spec's, in its order)."""
 
 def tasks() -> list[str]:
     """Names of the registered tasks."""

@@ -4,7 +4,8 @@ every front end), and opening a batch on a backend."""
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections import Counter
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -56,6 +57,21 @@ def close_batch(batch: Any) -> None:
         close()
 
 
+def info_selection_error(fields: Sequence[str] | None, known: Sequence[str]) -> str | None:
+    """What is wrong with a selection of info columns (``None``: nothing)."""
+    if fields is None:
+        return None
+    if isinstance(fields, str):
+        return f"info_fields must be a sequence of names, not the string {fields!r}"
+    unknown = sorted(set(fields) - set(known))
+    if unknown:
+        return f"unknown info field(s) {unknown}; known: {', '.join(known)}"
+    twice = sorted(f for f, k in Counter(fields).items() if k > 1)
+    if twice:
+        return f"info field(s) {twice} selected twice"
+    return None
+
+
 def open_batch(
     task: str,
     num_envs: int,
@@ -64,23 +80,32 @@ def open_batch(
     seed: int | None = None,
     threads: int | None = None,
     backend: str | None = None,
+    info_fields: Sequence[str] | None = None,
 ) -> Any:
     """A batch of `num_envs` instances of `task` on `backend`: ``None`` or ``"inprocess"`` (this
     process, no server needed), or ``"grpc://HOST:PORT"`` (a ``driveline serve`` server; see
-    ``driveline_env.remote``)."""
+    ``driveline_env.remote``). ``info_fields`` (names) are the info columns a remote batch's
+    responses carry, ``None`` for all; an in-process batch returns them all, which costs nothing
+    extra. Either way the batch's ``info_fields`` name the columns its ``step`` returns."""
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
         raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     if backend in (None, "inprocess"):
-        return _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)
+        batch = _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)
+        problem = info_selection_error(info_fields, batch.info_fields)
+        if problem:
+            raise ValueError(problem)
+        return batch
     if isinstance(backend, str) and backend.startswith(("grpc://", "grpcs://")):
         from driveline_env.remote import RemoteBatch, parse_backend
 
         address, stream, tls = parse_backend(backend)
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-        return RemoteBatch(address, task_name(task), int(num_envs), options, seed=seed, stream=stream, tls=tls)
+        return RemoteBatch(
+            address, task_name(task), int(num_envs), options, seed=seed, stream=stream, tls=tls, info_fields=info_fields
+        )
     raise ValueError(
         f"unsupported backend {backend!r}: use None, 'inprocess', 'grpc://HOST:PORT' or 'grpcs://HOST:PORT'"
     )

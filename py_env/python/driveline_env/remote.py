@@ -19,7 +19,7 @@ import collections
 import json
 import os
 import threading
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
@@ -34,7 +34,7 @@ except ImportError as e:  # pragma: no cover - depends on the installed extras
     raise ImportError('the gRPC backend needs grpcio and protobuf: pip install "driveline_env[grpc]"') from e
 
 from driveline_env import _core
-from driveline_env.options import OPTION_NAMES, _plain
+from driveline_env.options import OPTION_NAMES, _plain, info_selection_error
 
 _AUTORESET = {
     "next_step": pb.AUTORESET_MODE_NEXT_STEP,
@@ -303,7 +303,10 @@ class RemoteBatch:
         stream: bool = True,
         tls: bool = False,
         timeout: float = 30.0,
+        info_fields: Sequence[str] | None = None,
     ) -> None:
+        """``info_fields``: the info columns each step's response carries, and ``step`` returns
+        (``None``: all of them); a learner that reads none saves over half of each response."""
         self.address = address
         self.timeout = timeout
         self._pid = os.getpid()
@@ -331,6 +334,14 @@ class RemoteBatch:
         self.threads = None
         self._lock = threading.Lock()
         self._native: _core.StepStream | None = None
+        known: list[str] = self._spec["info_fields"]
+        problem = info_selection_error(info_fields, known)
+        if problem:
+            self.close()  # the batch exists already: free it
+            raise ValueError(problem)
+        self._info: list[str] | None = None if info_fields is None else list(info_fields)
+        #: The names of the info columns ``step`` returns.
+        self.info_fields: list[str] = known if self._info is None else self._info
         if stream:
             try:
                 self._native = _core.StepStream(
@@ -342,6 +353,7 @@ class RemoteBatch:
                     tls=tls,
                     ca_pem=ca,
                     token=token or None,
+                    info_fields=self._info,
                 )
             except _core.RpcError as e:
                 self.close()  # the batch exists already: free it
@@ -390,6 +402,9 @@ class RemoteBatch:
         req = pb.StepRequest(
             batch_id=self.batch_id, actions=pb.Tensor(shape=[len(actions), 1], raw=raw), raw_tensors=True
         )
+        if self._info is not None:
+            req.info.SetInParent()  # present, also with no fields (none of them)
+            req.info.fields.extend(self._info)
         with self._lock:
             resp = self._call(self._stub.Step, req)
         has_finals = resp.HasField("final_observations")

@@ -32,7 +32,9 @@ class DrivelineVecEnv(VecEnv):
     :param threads: threads that step the batch, the calling one included (default: all cores).
     :param info_fields: which per-step info fields go into each instance's info dict (default:
         all of ``info_names``). SB3's learners read none of them; ``info_fields=()`` saves the
-        dicts' cost (about 1 µs per instance and step, the largest part of the wrapper's).
+        dicts' cost (about 1 µs per instance and step, the largest part of the wrapper's), and on
+        a ``grpc://`` backend the server sends only these columns (a TipIn step's response shrinks
+        by over half with none).
     :param options: the task's options (see ``driveline_env.envs``); ``autoreset_mode`` is fixed
         to same-step, as SB3 expects.
     """
@@ -50,8 +52,15 @@ class DrivelineVecEnv(VecEnv):
     ) -> None:
         if "autoreset_mode" in options:
             raise ValueError("DrivelineVecEnv always uses same-step autoreset; do not pass autoreset_mode")
+        # A remote batch's responses carry only these columns (`None`: all).
         self._batch = open_batch(
-            env_id, n_envs, {**options, "autoreset_mode": "same_step"}, seed=seed, threads=threads, backend=backend
+            env_id,
+            n_envs,
+            {**options, "autoreset_mode": "same_step"},
+            seed=seed,
+            threads=threads,
+            backend=backend,
+            info_fields=info_fields,
         )
         self.spec_dict: dict[str, Any] = json.loads(self._batch.spec)
         self.task = task_name(env_id)
@@ -60,11 +69,10 @@ class DrivelineVecEnv(VecEnv):
         super().__init__(self._batch.num_envs, observation_space, action_space)
         self.info_names: list[str] = self.spec_dict["info_fields"]
         fields = self.info_names if info_fields is None else list(info_fields)
-        unknown = sorted(set(fields) - set(self.info_names))
-        if unknown:
-            close_batch(self._batch)
-            raise ValueError(f"unknown info field(s) {unknown}; known: {', '.join(self.info_names)}")
-        self._info_cols = [self.info_names.index(f) for f in fields]
+        # The columns of the batch's info (all of them in-process, the selection remotely).
+        returned: list[str] = self._batch.info_fields
+        self._info_cols = [returned.index(f) for f in fields]
+        self._info_whole = self._info_cols == list(range(len(returned)))
         self._info_fields = fields
         self._actions: np.ndarray | None = None
 
@@ -93,7 +101,7 @@ class DrivelineVecEnv(VecEnv):
         self._actions = None
         dones = terminated | truncated
         if self._info_fields:
-            cols = info if len(self._info_fields) == len(self.info_names) else info[:, self._info_cols]
+            cols = info if self._info_whole else info[:, self._info_cols]
             infos: list[dict[str, Any]] = _core.info_dicts(np.ascontiguousarray(cols), self._info_fields)
         else:
             infos = [{} for _ in range(self.num_envs)]

@@ -22,11 +22,11 @@ use self::registry::Entry;
 pub use self::registry::Registry;
 pub use self::server::{ServeOptions, TlsIdentity, serve, serve_on, shutdown_signal};
 use self::status::{config_status, env_status, sim_status};
-use crate::batch::{BatchEnv, StepBuffers};
+use crate::batch::{BatchEnv, INFO_LEN, StepBuffers};
 use crate::client::RoundTrips;
 use crate::proto as pb;
 use crate::proto::driveline_env_server::DrivelineEnv;
-use crate::tasks::TaskConfig;
+use crate::tasks::{INFO_FIELDS, TaskConfig, info_index};
 use crate::tensor::{f32_tensor, f32_values, f64_tensor, step_response};
 
 /// The service: shared state only.
@@ -94,12 +94,43 @@ fn step_batch(entry: &Entry, req: pb::StepRequest) -> Result<pb::StepResponse, S
         )));
     }
     let values = f32_values(actions).map_err(|e| Status::invalid_argument(format!("actions: {e}")))?;
+    // Checked before the step, so that a bad selection steps nothing.
+    let columns = info_columns(req.info.as_ref())?;
     let raw = req.raw_tensors;
     let mut env = entry.lock();
     let d = env.obs_dim();
     let mut b = StepBuffers::for_env(&env);
     env.step(&values, b.out()).map_err(env_status)?;
-    Ok(step_response(b, n, d, raw))
+    drop(env);
+    let k = match &columns {
+        Some(cols) => {
+            b.info = b.info.chunks_exact(INFO_LEN).flat_map(|row| cols.iter().map(|&c| row[c])).collect();
+            cols.len()
+        }
+        None => INFO_LEN,
+    };
+    Ok(step_response(b, n, d, k, raw))
+}
+
+/// The info columns a step's response carries ([`pb::StepRequest::info`]): `None` for all of
+/// them. Each field at most once, so a response is never larger than the full one.
+fn info_columns(selection: Option<&pb::InfoSelection>) -> Result<Option<Vec<usize>>, Status> {
+    let Some(selection) = selection else { return Ok(None) };
+    let mut columns = Vec::with_capacity(selection.fields.len().min(INFO_LEN));
+    for name in &selection.fields {
+        let Some(c) = info_index(name) else {
+            let known: Vec<&str> = INFO_FIELDS.iter().map(|f| f.0).collect();
+            return Err(Status::invalid_argument(format!(
+                "info.fields: unknown info field {name:?} (known: {})",
+                known.join(", ")
+            )));
+        };
+        if columns.contains(&c) {
+            return Err(Status::invalid_argument(format!("info.fields: {name:?} is selected twice")));
+        }
+        columns.push(c);
+    }
+    Ok(Some(columns))
 }
 
 /// Batches from this size on await a stream's next request polling (see [`Gaps`]).

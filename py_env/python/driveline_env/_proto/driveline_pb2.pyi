@@ -284,14 +284,22 @@ class ResetResponse(_message.Message):
     def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
 
 class StepRequest(_message.Message):
-    __slots__ = ("batch_id", "actions", "raw_tensors")
+    __slots__ = ("batch_id", "actions", "raw_tensors", "info")
     BATCH_ID_FIELD_NUMBER: _ClassVar[int]
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
     RAW_TENSORS_FIELD_NUMBER: _ClassVar[int]
+    INFO_FIELD_NUMBER: _ClassVar[int]
     batch_id: str
     actions: Tensor
     raw_tensors: bool
-    def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ..., raw_tensors: _Optional[bool] = ...) -> None: ...
+    info: InfoSelection
+    def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ..., raw_tensors: _Optional[bool] = ..., info: _Optional[_Union[InfoSelection, _Mapping]] = ...) -> None: ...
+
+class InfoSelection(_message.Message):
+    __slots__ = ("fields",)
+    FIELDS_FIELD_NUMBER: _ClassVar[int]
+    fields: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, fields: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class StepResponse(_message.Message):
     __slots__ = ("observations", "rewards", "terminated", "truncated", "info", "final_observations", "final_mask", "rewards_raw", "flags_raw")
