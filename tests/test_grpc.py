@@ -162,6 +162,38 @@ def test_sb3_info_fields_are_the_columns_the_server_sends(server: str, stream: b
                 DrivelineVecEnv("TipIn-v0", n_envs=2, backend=b, info_fields=bad)
 
 
+@pytest.mark.parametrize("stream", [True, False])
+def test_vector_env_info_fields_on_both_backends(server: str, stream: bool) -> None:
+    """``DrivelineVectorEnv(info_fields=...)``: the info dict holds those fields (and their
+    masks, final infos included), with the same values in-process and over gRPC."""
+    backend = f"grpc://{server}" + ("" if stream else "?stream=0")
+    opts = {"episode_seconds": 0.05, "autoreset_mode": "same_step"}
+    for fields in [("engine_torque", "accel"), ()]:
+        envs = [DrivelineVectorEnv("TipIn-v0", 3, backend=b, info_fields=fields, **opts) for b in (None, backend)]
+        for e in envs:
+            e.reset(seed=8)
+            assert e.info_fields == list(fields)
+        finals = 0
+        for k in range(7):  # over an episode's end (5 steps)
+            actions = np.full((3, 1), 0.3 * k - 0.9)
+            (*a, ia), (*b, ib) = (e.step(actions) for e in envs)
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_array_equal(x, y)
+            plain = {f for f in ia if not f.startswith("_")} - {"final_obs", "final_info"}
+            assert plain == set(fields) and ia.keys() == ib.keys()
+            for f in fields:
+                np.testing.assert_array_equal(ia[f], ib[f])
+                assert ia["_" + f].all()
+            if "final_info" in ia:
+                finals += 1
+                assert ia["final_info"].keys() == {*fields, *("_" + f for f in fields)}
+                for f in fields:
+                    np.testing.assert_array_equal(ia["final_info"][f], ib["final_info"][f])
+        assert finals == 1
+        for e in envs:
+            e.close()
+
+
 def test_errors_become_python_exceptions(server: str) -> None:
     backend = f"grpc://{server}"
     with pytest.raises(ValueError, match="Ks"):

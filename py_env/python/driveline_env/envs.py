@@ -27,6 +27,7 @@ option                    meaning (default)
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -113,6 +114,10 @@ class DrivelineVectorEnv(VectorEnv):
     ``reset(seed=s)`` seeds instance *i* with ``s + i`` (Gymnasium's convention), so row *i*
     equals a ``DrivelineEnv`` reset with ``seed=s + i``. ``options={"reset_mask": mask}`` resets
     only the masked instances (the others keep their state and observation).
+
+    ``info_fields`` (names from ``info_names``; default all) are the fields of a step's info
+    dict; on a ``grpc://`` backend the server sends only those columns (``()``: none, which
+    saves over half of a TipIn step's response).
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -125,6 +130,7 @@ class DrivelineVectorEnv(VectorEnv):
         render_mode: str | None = None,
         threads: int | None = None,
         backend: str | None = None,
+        info_fields: Sequence[str] | None = None,
         **options: Any,
     ) -> None:
         if render_mode is not None:
@@ -132,7 +138,7 @@ class DrivelineVectorEnv(VectorEnv):
         mode = options.get("autoreset_mode", "next_step")
         if isinstance(mode, AutoresetMode):
             options["autoreset_mode"] = {v: k for k, v in _AUTORESET.items()}[mode]
-        self._batch = open_batch(task, num_envs, options, threads=threads, backend=backend)
+        self._batch = open_batch(task, num_envs, options, threads=threads, backend=backend, info_fields=info_fields)
         self.spec_dict: dict[str, Any] = json.loads(self._batch.spec)
         self.task = task_name(task)
         self.num_envs = self._batch.num_envs
@@ -143,7 +149,14 @@ class DrivelineVectorEnv(VectorEnv):
         self.render_mode = None
         self.observation_names: list[str] = self.spec_dict["observation"]["names"]
         self.info_names: list[str] = self.spec_dict["info_fields"]
-        self._mask_names = ["_" + name for name in self.info_names]
+        #: The fields of a step's info dict.
+        self.info_fields: list[str] = self.info_names if info_fields is None else list(info_fields)
+        # Their columns in the batch's info (all of the spec's in-process, the selection remotely;
+        # `None`: all of them, in order).
+        returned: list[str] = self._batch.info_fields
+        cols = [returned.index(f) for f in self.info_fields]
+        self._info_cols = None if cols == list(range(len(returned))) else cols
+        self._mask_names = ["_" + name for name in self.info_fields]
         # Every step's info dict starts as a copy of this one: every instance has every field.
         self._all_infos: dict[str, Any] = dict.fromkeys(self._mask_names, np.ones(self.num_envs, dtype=bool))
 
@@ -189,7 +202,8 @@ class DrivelineVectorEnv(VectorEnv):
         # all-true one each step: half the time of building it anew with a strict zip, 2.6 → 1.3 µs
         # for 12 fields). The engine writes one column per name of the spec
         # (`test_make_vec_with_vector_entry_point`).
-        masks.update(zip(self.info_names, info.T, strict=False))
+        columns = info.T if self._info_cols is None else info[:, self._info_cols].T
+        masks.update(zip(self.info_fields, columns, strict=False))
         return masks
 
     def get_state(self) -> bytes:
