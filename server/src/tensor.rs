@@ -16,9 +16,9 @@ const TRUNCATED: u8 = 2;
 const FINAL: u8 = 4;
 
 /// A step's outputs for a batch of `n` instances with `d` observation channels and `k` info
-/// columns (`b.info` is `n × k`: [`INFO_LEN`](crate::batch::INFO_LEN), or a selection's) as a `StepResponse`: tensors and
-/// per-instance values in their `raw` forms if `raw`. Final observations are sent when the
-/// buffers hold them (same-step autoreset).
+/// columns (`b.info` is `n × k`: all [`INFO_LEN`](crate::batch::INFO_LEN), or a selection's)
+/// as a `StepResponse`: tensors and per-instance values in their `raw` forms if `raw`. Final
+/// observations are sent when the buffers hold them (same-step autoreset).
 pub fn step_response(b: StepBuffers, n: usize, d: usize, k: usize, raw: bool) -> pb::StepResponse {
     let mut r = pb::StepResponse {
         observations: Some(f32_tensor(b.obs, n, d, raw)),

@@ -101,7 +101,7 @@ fn step_batch(entry: &Entry, req: pb::StepRequest) -> Result<pb::StepResponse, S
     let d = env.obs_dim();
     let mut b = StepBuffers::for_env(&env);
     env.step(&values, b.out()).map_err(env_status)?;
-    drop(env);
+    drop(env); // the selection's copy needs no lock
     let k = match &columns {
         Some(cols) => {
             b.info = b.info.chunks_exact(INFO_LEN).flat_map(|row| cols.iter().map(|&c| row[c])).collect();
