@@ -18,6 +18,7 @@ import driveline_env
 from driveline_env import DrivelineVectorEnv
 from driveline_env._proto import driveline_pb2 as pb
 from driveline_env._proto import driveline_pb2_grpc as pb_grpc
+from driveline_env.options import close_batch, open_batch
 from driveline_env.remote import ResourceExhaustedError
 from driveline_env.sb3 import DrivelineVecEnv
 
@@ -192,6 +193,30 @@ def test_vector_env_info_fields_on_both_backends(server: str, stream: bool) -> N
         assert finals == 1
         for e in envs:
             e.close()
+
+
+@pytest.mark.parametrize("stream", [True, False])
+def test_final_observations_only_on_steps_where_an_instance_ended(server: str, stream: bool) -> None:
+    """Same-step autoreset: a batch step's final observations are None but on a step in which
+    an instance ended, on both backends (the server sends them only then)."""
+    backend = f"grpc://{server}" + ("" if stream else "?stream=0")
+    opts = {"episode_seconds": 0.02, "autoreset_mode": "same_step"}
+    batches = [open_batch("TipIn-v0", 3, opts, seed=2, backend=b) for b in (None, backend)]
+    for b in batches:
+        b.reset(None, None)
+    for k in range(5):  # episodes of two steps: ends on steps 1 and 3
+        (*a, fa), (*b, fb) = (batch.step(np.full(3, 0.4, dtype=np.float32)) for batch in batches)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+        if k % 2 == 1:
+            assert a[3].all() and fa is not None and fb is not None
+            np.testing.assert_array_equal(fa[0], fb[0])
+            np.testing.assert_array_equal(fa[1], fb[1])
+            assert fa[1].all()
+        else:
+            assert not a[3].any() and fa is None and fb is None
+    for b in batches:
+        close_batch(b)
 
 
 def test_errors_become_python_exceptions(server: str) -> None:

@@ -130,7 +130,8 @@ impl PyBatchEnv {
 
     /// Steps every instance with `actions` (float32, one per instance, in [-1, 1]; clipped);
     /// returns (obs, reward, terminated, truncated, info[num_envs, len(info_names)],
-    /// (final_obs, final_mask) in same-step autoreset mode else None).
+    /// (final_obs, final_mask) in same-step autoreset mode on a step in which an instance ended,
+    /// else None; as the gRPC backend, whose responses carry them only then).
     fn step<'py>(&mut self, py: Python<'py>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
         let (n, d) = (self.inner.num_envs(), self.inner.obs_dim());
         let actions = actions.as_slice()?;
@@ -159,7 +160,8 @@ impl PyBatchEnv {
             }
         };
         py.detach(|| env.step(actions, buffers)).map_err(env_err)?;
-        let finals = if same_step { Some((to_2d(py, final_obs, n, d)?, final_mask.into_pyarray(py))) } else { None };
+        let ended = final_mask.contains(&true);
+        let finals = if ended { Some((to_2d(py, final_obs, n, d)?, final_mask.into_pyarray(py))) } else { None };
         Ok((obs, reward, terminated, truncated, info, finals))
     }
 

@@ -3,7 +3,8 @@
 //! serve` runs on two cores) and a client on a current-thread runtime awaiting with
 //! [`RoundTrips`], as that native client does. The crate's connection (`driveline::channel`,
 //! frames of up to 1 MiB) against tonic's `Channel` (HTTP/2's 16 KiB frames) as the baseline,
-//! with the no-op model (the messaging alone) and with TipIn-v0.
+//! with the no-op model (the messaging alone) and with TipIn-v0; and the crate's connection with
+//! requests that select no info columns (`StepRequest.info`, what a learner needs).
 //!
 //! `cargo bench -p driveline --bench stream`
 
@@ -30,10 +31,12 @@ struct Stepper {
     batch_id: String,
     trips: RoundTrips,
     k: usize,
+    /// The info columns asked for (`None`: all).
+    info: Option<pb::InfoSelection>,
 }
 
 impl Stepper {
-    async fn open<T>(mut c: DrivelineEnvClient<T>, noop: bool) -> Self
+    async fn open<T>(mut c: DrivelineEnvClient<T>, noop: bool, info: Option<pb::InfoSelection>) -> Self
     where
         T: GrpcService<tonic::body::Body>,
         T::Error: Into<StdError>,
@@ -47,7 +50,7 @@ impl Stepper {
         c.reset(pb::ResetRequest { batch_id: batch_id.clone(), ..Default::default() }).await.unwrap();
         let (tx, rx) = mpsc::channel(1);
         let responses = c.step_stream(ReceiverStream::new(rx)).await.unwrap().into_inner();
-        Self { tx, responses, batch_id, trips: RoundTrips::new(), k: 0 }
+        Self { tx, responses, batch_id, trips: RoundTrips::new(), k: 0, info }
     }
 
     async fn step(&mut self) -> pb::StepResponse {
@@ -57,7 +60,7 @@ impl Stepper {
             batch_id: self.batch_id.clone(),
             actions: Some(f32_tensor(actions, N, 1, true)),
             raw_tensors: true,
-            info: None,
+            info: self.info.clone(),
         };
         let Self { tx, responses, trips, .. } = self;
         trips
@@ -80,17 +83,25 @@ fn bench(c: &mut Criterion) {
     group.throughput(Throughput::Elements(N as u64));
     for noop in [true, false] {
         let model = if noop { "noop_model" } else { "TipIn-v0" };
-        let (mut ours, mut tonics) = client.block_on(async {
-            let ours = driveline::channel::connect(&address, None, Duration::from_secs(10)).await.unwrap();
+        let (mut ours, mut tonics, mut bare) = client.block_on(async {
+            let connect = || driveline::channel::connect(&address, None, Duration::from_secs(10));
             let endpoint = tonic::transport::Endpoint::from_shared(format!("http://{address}")).unwrap();
             let tonics = DrivelineEnvClient::new(endpoint.tcp_nodelay(true).connect().await.unwrap());
-            (Stepper::open(ours, noop).await, Stepper::open(tonics, noop).await)
+            let none = Some(pb::InfoSelection { fields: vec![] });
+            (
+                Stepper::open(connect().await.unwrap(), noop, None).await,
+                Stepper::open(tonics, noop, None).await,
+                Stepper::open(connect().await.unwrap(), noop, none).await,
+            )
         });
         group.bench_function(BenchmarkId::new("tonic Channel, 16 KiB frames (baseline)", model), |b| {
             b.iter(|| client.block_on(tonics.step()))
         });
         group.bench_function(BenchmarkId::new("driveline::channel, 1 MiB frames", model), |b| {
             b.iter(|| client.block_on(ours.step()))
+        });
+        group.bench_function(BenchmarkId::new("driveline::channel, 1 MiB frames, no info columns", model), |b| {
+            b.iter(|| client.block_on(bare.step()))
         });
     }
     group.finish();

@@ -18,8 +18,13 @@ const FINAL: u8 = 4;
 /// A step's outputs for a batch of `n` instances with `d` observation channels and `k` info
 /// columns (`b.info` is `n × k`: all [`INFO_LEN`](crate::batch::INFO_LEN), or a selection's)
 /// as a `StepResponse`: tensors and per-instance values in their `raw` forms if `raw`. Final
-/// observations are sent when the buffers hold them (same-step autoreset).
-pub fn step_response(b: StepBuffers, n: usize, d: usize, k: usize, raw: bool) -> pb::StepResponse {
+/// observations and their mask are sent when the buffers hold one (same-step autoreset, a step
+/// in which an instance ended): on the other steps they would be zeros and a mask of `false`,
+/// as many bytes as the observations.
+pub fn step_response(mut b: StepBuffers, n: usize, d: usize, k: usize, raw: bool) -> pb::StepResponse {
+    if !b.final_mask.contains(&true) {
+        b.final_mask = Vec::new();
+    }
     let mut r = pb::StepResponse {
         observations: Some(f32_tensor(b.obs, n, d, raw)),
         info: Some(f64_tensor(b.info, n, k, raw)),
@@ -207,6 +212,20 @@ mod tests {
                 assert_eq!((got.obs, got.final_obs), (b.obs, b.final_obs));
                 assert_eq!((got.terminated, got.truncated, got.final_mask), (b.terminated, b.truncated, b.final_mask));
             }
+        }
+    }
+
+    #[test]
+    fn final_observations_are_sent_on_steps_where_an_instance_ended() {
+        for raw in [false, true] {
+            let mut b = buffers(true);
+            b.final_mask = vec![false; 3];
+            b.final_obs = vec![0.0; 6];
+            let r = step_response(b.clone(), 3, 2, INFO_LEN, raw);
+            assert!(r.final_observations.is_none() && r.final_mask.is_empty(), "raw={raw}");
+            let got = step_outputs(r, 3, 2, INFO_LEN).unwrap();
+            assert!(got.final_obs.is_empty() && got.final_mask.is_empty());
+            assert_eq!((got.obs, got.terminated), (b.obs, b.terminated));
         }
     }
 

@@ -94,9 +94,12 @@ fn assert_same(local: &Local, r: &pb::StepResponse, selection: Option<&pb::InfoS
     assert_eq!(got.truncated, b.truncated, "{what}: truncated");
     let want: Vec<f64> = b.info.chunks(INFO_LEN).flat_map(|row| columns.iter().map(|&c| row[c])).collect();
     assert_eq!(got.info, want, "{what}: info");
-    assert_eq!(got.final_mask, b.final_mask, "{what}: final mask");
-    if b.final_mask.iter().any(|m| *m) {
+    // Final observations only on a step in which an instance ended.
+    if b.final_mask.contains(&true) {
+        assert_eq!(got.final_mask, b.final_mask, "{what}: final mask");
         assert_eq!(got.final_obs, b.final_obs, "{what}: final obs");
+    } else {
+        assert!(r.final_observations.is_none() && got.final_mask.is_empty(), "{what}: no final obs");
     }
 }
 

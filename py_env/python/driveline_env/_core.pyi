@@ -20,7 +20,8 @@ StepResult: TypeAlias = tuple[
     npt.NDArray[np.float64],
     tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]] | None,
 ]
-"""(obs, reward, terminated, truncated, info, (final_obs, final_mask) or None) of a batch step."""
+"""(obs, reward, terminated, truncated, info, (final_obs, final_mask) or None) of a batch step: the
+final observations in same-step autoreset mode on a step in which an instance ended, else None."""
 
 class RpcError(Exception):
     """A gRPC status from the server or the transport; ``args`` are (code name as in
