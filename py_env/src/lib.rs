@@ -247,7 +247,7 @@ impl PyBatchEnv {
     /// backend's batches may carry a selection).
     #[getter]
     fn info_fields(&self) -> Vec<&'static str> {
-        INFO_FIELDS.iter().map(|f| f.0).collect()
+        info_names()
     }
 
     fn __repr__(&self) -> String {

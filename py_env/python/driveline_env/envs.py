@@ -36,7 +36,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from driveline_env.options import close_batch, open_batch, task_name
+from driveline_env.options import close_batch, info_columns, open_batch, task_name
 
 _AUTORESET = {
     "next_step": AutoresetMode.NEXT_STEP,
@@ -151,11 +151,8 @@ class DrivelineVectorEnv(VectorEnv):
         self.info_names: list[str] = self.spec_dict["info_fields"]
         #: The fields of a step's info dict.
         self.info_fields: list[str] = self.info_names if info_fields is None else list(info_fields)
-        # Their columns in the batch's info (all of the spec's in-process, the selection remotely;
-        # `None`: all of them, in order).
-        returned: list[str] = self._batch.info_fields
-        cols = [returned.index(f) for f in self.info_fields]
-        self._info_cols = None if cols == list(range(len(returned))) else cols
+        # Their columns in the batch's info (all of the spec's in-process, the selection remotely).
+        self._info_cols = info_columns(self._batch, self.info_fields)
         self._mask_names = ["_" + name for name in self.info_fields]
         # Every step's info dict starts as a copy of this one: every instance has every field.
         self._all_infos: dict[str, Any] = dict.fromkeys(self._mask_names, np.ones(self.num_envs, dtype=bool))

@@ -72,6 +72,14 @@ def info_selection_error(fields: Sequence[str] | None, known: Sequence[str]) -> 
     return None
 
 
+def info_columns(batch: Any, fields: Sequence[str]) -> list[int] | None:
+    """Where ``fields`` are among the info columns ``batch.step`` returns (``batch.info_fields``):
+    ``None`` when they are all of them, in order, so the info array serves as it is."""
+    returned: list[str] = batch.info_fields
+    cols = [returned.index(f) for f in fields]
+    return None if cols == list(range(len(returned))) else cols
+
+
 def open_batch(
     task: str,
     num_envs: int,
@@ -92,11 +100,10 @@ def open_batch(
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     if backend in (None, "inprocess"):
-        batch = _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)
-        problem = info_selection_error(info_fields, batch.info_fields)
+        problem = info_selection_error(info_fields, _core.info_names())
         if problem:
             raise ValueError(problem)
-        return batch
+        return _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)
     if isinstance(backend, str) and backend.startswith(("grpc://", "grpcs://")):
         from driveline_env.remote import RemoteBatch, parse_backend
 

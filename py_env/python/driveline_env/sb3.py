@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from driveline_env import _core
 from driveline_env.envs import _seeds, _snapshot_bytes, as_actions, spaces_from_spec
-from driveline_env.options import close_batch, open_batch, task_name
+from driveline_env.options import close_batch, info_columns, open_batch, task_name
 
 
 class DrivelineVecEnv(VecEnv):
@@ -70,9 +70,7 @@ class DrivelineVecEnv(VecEnv):
         self.info_names: list[str] = self.spec_dict["info_fields"]
         fields = self.info_names if info_fields is None else list(info_fields)
         # The columns of the batch's info (all of them in-process, the selection remotely).
-        returned: list[str] = self._batch.info_fields
-        self._info_cols = [returned.index(f) for f in fields]
-        self._info_whole = self._info_cols == list(range(len(returned)))
+        self._info_cols = info_columns(self._batch, fields)
         self._info_fields = fields
         self._actions: np.ndarray | None = None
 
@@ -101,7 +99,7 @@ class DrivelineVecEnv(VecEnv):
         self._actions = None
         dones = terminated | truncated
         if self._info_fields:
-            cols = info if self._info_whole else info[:, self._info_cols]
+            cols = info if self._info_cols is None else info[:, self._info_cols]
             infos: list[dict[str, Any]] = _core.info_dicts(np.ascontiguousarray(cols), self._info_fields)
         else:
             infos = [{} for _ in range(self.num_envs)]
