@@ -272,6 +272,48 @@ def test_single_env_episode_end_and_render() -> None:
     env.step(np.array([0.0], dtype=np.float32))
 
 
+def test_info_fields_select_the_info_dict_and_bad_ones_say_why() -> None:
+    """``info_fields`` on the single and vector envs: the info dict holds those fields, in that
+    order, with the values of the full dict; an iterator works like a list (read once); rendering
+    still has what it draws; bad selections are typed errors that name the problem."""
+    from driveline_env.sb3 import DrivelineVecEnv
+
+    fields = ["jerk_peak", "accel"]
+    full = DrivelineEnv("TipIn-v0", episode_seconds=0.05)
+    some = DrivelineEnv("TipIn-v0", episode_seconds=0.05, info_fields=iter(fields), render_mode="rgb_array")
+    none = DrivelineEnv("TipIn-v0", episode_seconds=0.05, info_fields=())
+    assert some.info_fields == fields and none.info_fields == [] and full.info_fields == full.info_names
+    for e in (full, some, none):
+        e.reset(seed=3)
+    for k in range(5):
+        a = np.array([0.3 * k - 0.5], dtype=np.float32)
+        outs = [e.step(a) for e in (full, some, none)]
+        assert list(outs[1][4]) == fields and outs[2][4] == {}
+        assert all(outs[1][4][f] == outs[0][4][f] for f in fields)
+        np.testing.assert_array_equal(outs[1][0], outs[0][0])
+    assert some.render().std() > 0
+    vec = DrivelineVectorEnv("TipIn-v0", 2, info_fields=(f for f in fields))
+    vec.reset(seed=1)
+    assert set(vec.step(np.zeros((2, 1), dtype=np.float32))[4]) == {*fields, *("_" + f for f in fields)}
+    bad: list[tuple[object, type[Exception], str]] = [
+        (["accel", 3], TypeError, r"names \(str\), got 3 \(int\)"),
+        (["accel", ["jerk"]], TypeError, r"names \(str\), got \['jerk'\] \(list\)"),
+        (7, TypeError, "sequence of names, got int"),
+        ("accel", ValueError, "not the string"),
+        (["nope"], ValueError, r"unknown info field\(s\) \['nope'\]"),
+        (["accel", "accel"], ValueError, "twice"),
+    ]
+    for selection, error, match in bad:
+        with pytest.raises(error, match=match):
+            DrivelineEnv("TipIn-v0", info_fields=selection)
+        with pytest.raises(error, match=match):
+            DrivelineVectorEnv("TipIn-v0", 2, info_fields=selection)
+        with pytest.raises(error, match=match):
+            DrivelineVecEnv("TipIn-v0", n_envs=2, info_fields=selection)
+    for e in (full, some, none, vec):
+        e.close()
+
+
 def test_options_change_the_dynamics() -> None:
     base = rollout(gym.make("driveline_env/TipIn-v0"), 3, 60)[0]
     stiff = rollout(gym.make("driveline_env/TipIn-v0", params={"Ks": 20000.0}), 3, 60)[0]

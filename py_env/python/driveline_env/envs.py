@@ -27,7 +27,7 @@ option                    meaning (default)
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterable
 from typing import Any
 
 import gymnasium as gym
@@ -36,7 +36,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from driveline_env.options import close_batch, info_columns, open_batch, task_name
+from driveline_env.options import close_batch, info_columns, info_selection, info_selection_error, open_batch, task_name
 
 _AUTORESET = {
     "next_step": AutoresetMode.NEXT_STEP,
@@ -130,11 +130,12 @@ class DrivelineVectorEnv(VectorEnv):
         render_mode: str | None = None,
         threads: int | None = None,
         backend: str | None = None,
-        info_fields: Sequence[str] | None = None,
+        info_fields: Iterable[str] | None = None,
         **options: Any,
     ) -> None:
         if render_mode is not None:
             raise ValueError("DrivelineVectorEnv has no render modes; render a DrivelineEnv instead")
+        info_fields = info_selection(info_fields)
         mode = options.get("autoreset_mode", "next_step")
         if isinstance(mode, AutoresetMode):
             options["autoreset_mode"] = {v: k for k, v in _AUTORESET.items()}[mode]
@@ -150,7 +151,7 @@ class DrivelineVectorEnv(VectorEnv):
         self.observation_names: list[str] = self.spec_dict["observation"]["names"]
         self.info_names: list[str] = self.spec_dict["info_fields"]
         #: The fields of a step's info dict.
-        self.info_fields: list[str] = self.info_names if info_fields is None else list(info_fields)
+        self.info_fields: list[str] = self.info_names if info_fields is None else info_fields
         # Their columns in the batch's info (all of the spec's in-process, the selection remotely).
         self._info_cols = info_columns(self._batch, self.info_fields)
         self._mask_names = ["_" + name for name in self.info_fields]
@@ -234,6 +235,8 @@ class DrivelineEnv(gym.Env):
     Episodes end by truncation at ``episode_seconds``; termination happens only if the state
     becomes non-finite (``info["diverged"] == 1``). Stepping after the episode has ended raises
     ``RuntimeError`` until ``reset()`` is called.
+
+    ``info_fields`` (names from ``info_names``; default all) are the fields of a step's info dict.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -244,8 +247,10 @@ class DrivelineEnv(gym.Env):
         *,
         render_mode: str | None = None,
         backend: str | None = None,
+        info_fields: Iterable[str] | None = None,
         **options: Any,
     ) -> None:
+        info_fields = info_selection(info_fields)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if "autoreset_mode" in options:
@@ -258,6 +263,15 @@ class DrivelineEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.spec_dict["control_period"])}
         self.observation_names: list[str] = self.spec_dict["observation"]["names"]
         self.info_names: list[str] = self.spec_dict["info_fields"]
+        problem = info_selection_error(info_fields, self.info_names)
+        if problem:
+            close_batch(self._batch)
+            raise ValueError(problem)
+        #: The fields of a step's info dict. The batch returns them all (one instance's are few
+        #: bytes, and rendering reads some), and the dict takes these.
+        self.info_fields: list[str] = self.info_names if info_fields is None else info_fields
+        self._info_cols = [self.info_names.index(f) for f in self.info_fields]
+        self._render_cols = [self.info_names.index(f) for f in ("accel", "reference", "engine_torque", "vehicle_speed")]
         self._history: list[tuple[float, ...]] = []
         self._t = 0.0
         self._period: float = self.spec_dict["control_period"]
@@ -285,10 +299,13 @@ class DrivelineEnv(gym.Env):
         else:
             a = float(as_actions(action, 1)[0])
         obs, reward, terminated, truncated, info = self._batch.step1(a)
-        out = dict(zip(self.info_names, info, strict=True))
+        if len(self._info_cols) == len(self.info_names):
+            out = dict(zip(self.info_names, info, strict=True))
+        else:
+            out = {f: info[c] for f, c in zip(self.info_fields, self._info_cols, strict=True)}
         self._t += self._period
         if self.render_mode is not None:
-            self._history.append((self._t, out["accel"], out["reference"], out["engine_torque"], out["vehicle_speed"]))
+            self._history.append((self._t, *(info[c] for c in self._render_cols)))
         return obs, reward, terminated, truncated, out
 
     def render(self) -> np.ndarray | None:

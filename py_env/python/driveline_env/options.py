@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -57,12 +57,29 @@ def close_batch(batch: Any) -> None:
         close()
 
 
-def info_selection_error(fields: Sequence[str] | None, known: Sequence[str]) -> str | None:
-    """What is wrong with a selection of info columns (``None``: nothing)."""
+def info_selection(fields: Iterable[str] | None) -> list[str] | None:
+    """``fields`` (names of info columns) as a list, ``None`` for all of them. It is read once,
+    so an iterator serves as well as a sequence; ``TypeError`` if it is not names, ``ValueError``
+    for a lone string (a name where a sequence of them belongs)."""
     if fields is None:
         return None
     if isinstance(fields, str):
-        return f"info_fields must be a sequence of names, not the string {fields!r}"
+        raise ValueError(f"info_fields must be a sequence of names, not the string {fields!r}")
+    try:
+        names = list(fields)
+    except TypeError:
+        raise TypeError(f"info_fields must be a sequence of names, got {type(fields).__name__}") from None
+    odd = [f for f in names if not isinstance(f, str)]
+    if odd:
+        raise TypeError(f"info_fields must be names (str), got {odd[0]!r} ({type(odd[0]).__name__})")
+    return names
+
+
+def info_selection_error(fields: Sequence[str] | None, known: Sequence[str]) -> str | None:
+    """What is wrong with a selection of info columns (``info_selection``'s list; ``None``:
+    nothing)."""
+    if fields is None:
+        return None
     unknown = sorted(set(fields) - set(known))
     if unknown:
         return f"unknown info field(s) {unknown}; known: {', '.join(known)}"
@@ -88,7 +105,7 @@ def open_batch(
     seed: int | None = None,
     threads: int | None = None,
     backend: str | None = None,
-    info_fields: Sequence[str] | None = None,
+    info_fields: Iterable[str] | None = None,
 ) -> Any:
     """A batch of `num_envs` instances of `task` on `backend`: ``None`` or ``"inprocess"`` (this
     process, no server needed), or ``"grpc://HOST:PORT"`` (a ``driveline serve`` server; see
@@ -99,6 +116,7 @@ def open_batch(
         raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    info_fields = info_selection(info_fields)
     if backend in (None, "inprocess"):
         problem = info_selection_error(info_fields, _core.info_names())
         if problem:

@@ -19,7 +19,7 @@ import collections
 import json
 import os
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
@@ -34,7 +34,7 @@ except ImportError as e:  # pragma: no cover - depends on the installed extras
     raise ImportError('the gRPC backend needs grpcio and protobuf: pip install "driveline_env[grpc]"') from e
 
 from driveline_env import _core
-from driveline_env.options import OPTION_NAMES, _plain, info_selection_error
+from driveline_env.options import OPTION_NAMES, _plain, info_selection, info_selection_error
 
 _AUTORESET = {
     "next_step": pb.AUTORESET_MODE_NEXT_STEP,
@@ -303,10 +303,11 @@ class RemoteBatch:
         stream: bool = True,
         tls: bool = False,
         timeout: float = 30.0,
-        info_fields: Sequence[str] | None = None,
+        info_fields: Iterable[str] | None = None,
     ) -> None:
         """``info_fields``: the info columns each step's response carries, and ``step`` returns
         (``None``: all of them); a learner that reads none saves over half of each response."""
+        info_fields = info_selection(info_fields)  # its types, before a batch exists
         self.address = address
         self.timeout = timeout
         self._pid = os.getpid()
@@ -339,7 +340,7 @@ class RemoteBatch:
         if problem:
             self.close()  # the batch exists already: free it
             raise ValueError(problem)
-        self._info: list[str] | None = None if info_fields is None else list(info_fields)
+        self._info: list[str] | None = info_fields
         #: The names of the info columns ``step`` returns.
         self.info_fields: list[str] = known if self._info is None else self._info
         if stream:

@@ -10,7 +10,7 @@ next ``reset()``.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from driveline_env import _core
 from driveline_env.envs import _seeds, _snapshot_bytes, as_actions, spaces_from_spec
-from driveline_env.options import close_batch, info_columns, open_batch, task_name
+from driveline_env.options import close_batch, info_columns, info_selection, open_batch, task_name
 
 
 class DrivelineVecEnv(VecEnv):
@@ -47,11 +47,12 @@ class DrivelineVecEnv(VecEnv):
         seed: int | None = None,
         threads: int | None = None,
         backend: str | None = None,
-        info_fields: Sequence[str] | None = None,
+        info_fields: Iterable[str] | None = None,
         **options: Any,
     ) -> None:
         if "autoreset_mode" in options:
             raise ValueError("DrivelineVecEnv always uses same-step autoreset; do not pass autoreset_mode")
+        info_fields = info_selection(info_fields)
         # A remote batch's responses carry only these columns (`None`: all).
         self._batch = open_batch(
             env_id,
@@ -68,7 +69,7 @@ class DrivelineVecEnv(VecEnv):
         self._attrs: dict[str, Any] = {"render_mode": None, "task": self.task, "spec": None}
         super().__init__(self._batch.num_envs, observation_space, action_space)
         self.info_names: list[str] = self.spec_dict["info_fields"]
-        fields = self.info_names if info_fields is None else list(info_fields)
+        fields = self.info_names if info_fields is None else info_fields
         # The columns of the batch's info (all of them in-process, the selection remotely).
         self._info_cols = info_columns(self._batch, fields)
         self._info_fields = fields
