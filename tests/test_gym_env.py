@@ -220,8 +220,20 @@ def test_bad_inputs_raise_and_leave_the_batch_usable() -> None:
         venv.reset(seed=[1, 2])
     with pytest.raises(ValueError, match="seed"):
         venv.reset(seed=-1)
+    # Seeds the engine cannot take say what a seed must be (they were OverflowErrors and, for a
+    # string, a seed list of its characters).
+    for seed, error, match in [
+        (2**64 - 2, ValueError, r"seed must be in \[0, 2\*\*64 - 4\]"),
+        ([1, 2, 3, 2**64], ValueError, r"seeds must be ints in \[0, 2\*\*64\)"),
+        (1.5, TypeError, "seed must be an int, a sequence of 4 ints or None, got float"),
+        ("abcd", TypeError, "got str"),
+        ({0: 1}, TypeError, "got dict"),
+    ]:
+        with pytest.raises(error, match=match):
+            venv.reset(seed=seed)
     np.testing.assert_array_equal(venv.plant_state(), state)
     venv.step(np.zeros((4, 1)))
+    venv.reset(seed=2**64 - 4)  # the largest base seed for 4 instances
 
 
 @pytest.mark.parametrize(
@@ -245,6 +257,8 @@ def test_invalid_options_name_the_option(kwargs: dict, match: str) -> None:
 
 
 def test_unknown_task_and_bad_sizes() -> None:
+    from driveline_env.sb3 import DrivelineVecEnv
+
     with pytest.raises(gym.error.Error):
         gym.make("driveline_env/Nope-v0")
     with pytest.raises(ValueError, match="unknown task"):
@@ -253,6 +267,19 @@ def test_unknown_task_and_bad_sizes() -> None:
         DrivelineVectorEnv("TipIn-v0", 0)
     with pytest.raises(TypeError):
         DrivelineVectorEnv("TipIn-v0", 2.5)
+    # Negative sizes and thread counts are ValueErrors that say so (they were OverflowErrors), in
+    # the binding as in the classes; 0 threads is an error, not one thread.
+    with pytest.raises(ValueError, match="num_envs must be at least 1, got -1"):
+        DrivelineVectorEnv("TipIn-v0", -1)
+    with pytest.raises(ValueError, match="num_envs must be at least 1, got -3"):
+        driveline_env._core.BatchEnv("TipIn-v0", -3)
+    for threads in (0, -1):
+        with pytest.raises(ValueError, match=f"threads must be at least 1 \\(None: one per core\\), got {threads}"):
+            DrivelineVectorEnv("TipIn-v0", 2, threads=threads)
+    with pytest.raises(TypeError, match="threads must be an int or None, got float"):
+        DrivelineVectorEnv("TipIn-v0", 2, threads=1.5)
+    with pytest.raises(ValueError, match=r"seed must be an int in \[0, 2\*\*64\)"):
+        DrivelineVecEnv("TipIn-v0", n_envs=2, seed=2**64)
     with pytest.raises(ValueError, match="autoreset_mode"):
         DrivelineEnv("TipIn-v0", autoreset_mode="same_step")
 

@@ -39,6 +39,11 @@ def test_vec_env_same_step_semantics() -> None:
     fresh = DrivelineVecEnv("TipIn-v0", n_envs=3)
     fresh.seed(11)
     np.testing.assert_array_equal(again, fresh.reset())
+    # A seed the batch cannot take is refused by seed() itself, and the ones set before stay.
+    fresh.seed(11)
+    with pytest.raises(ValueError, match="seed must be in"):
+        fresh.seed(-1)
+    np.testing.assert_array_equal(fresh.reset(), again)
     assert venv.env_is_wrapped(gym.Wrapper) == [False] * 3
     assert venv.get_attr("render_mode") == [None] * 3
     with pytest.raises(AttributeError):

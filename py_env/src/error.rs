@@ -14,6 +14,7 @@ pub fn env_err(e: EnvError) -> PyErr {
         | EnvError::Shape { .. }
         | EnvError::NonFiniteAction { .. }
         | EnvError::NumEnvs(_)
+        | EnvError::Threads(_)
         | EnvError::Snapshot(_) => PyValueError::new_err(e.to_string()),
     }
 }

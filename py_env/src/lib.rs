@@ -8,7 +8,7 @@
 mod error;
 mod stream;
 
-use driveline::batch::{BatchEnv, INFO_LEN, StepBuffers, StepOut};
+use driveline::batch::{BatchEnv, EnvError, INFO_LEN, StepBuffers, StepOut};
 use driveline::input::InputProfile;
 use driveline::integrator::Scheme;
 use driveline::model::{ModelKind, NX};
@@ -104,7 +104,11 @@ pub(crate) type StepResult<'py> = (
 impl PyBatchEnv {
     #[new]
     #[pyo3(signature = (task, num_envs, seed=None, config="{}", threads=None))]
-    fn new(task: &str, num_envs: usize, seed: Option<u64>, config: &str, threads: Option<usize>) -> PyResult<Self> {
+    fn new(task: &str, num_envs: i64, seed: Option<u64>, config: &str, threads: Option<i64>) -> PyResult<Self> {
+        // Signed, so that a negative count is a ValueError that says so, not an OverflowError.
+        let num_envs = usize::try_from(num_envs)
+            .map_err(|_| PyValueError::new_err(format!("num_envs must be at least 1, got {num_envs}")))?;
+        let threads = threads.map(|t| usize::try_from(t).map_err(|_| env_err(EnvError::Threads(t)))).transpose()?;
         let options = parse_json("config", config)?;
         let inner = BatchEnv::new(task, num_envs, seed, &options, threads).map_err(env_err)?;
         Ok(Self { inner, single: StepBuffers::default(), outputs: StepArrays::default() })

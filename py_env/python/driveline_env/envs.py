@@ -27,7 +27,7 @@ option                    meaning (default)
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -36,7 +36,15 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from driveline_env.options import close_batch, info_columns, info_selection, info_selection_error, open_batch, task_name
+from driveline_env.options import (
+    close_batch,
+    info_columns,
+    info_selection,
+    info_selection_error,
+    is_int,
+    open_batch,
+    task_name,
+)
 
 _AUTORESET = {
     "next_step": AutoresetMode.NEXT_STEP,
@@ -85,16 +93,21 @@ def as_actions(actions: Any, num_envs: int) -> np.ndarray:
 
 
 def _seeds(seed: int | list[int] | None, num_envs: int) -> np.ndarray | None:
+    """Gymnasium's seed argument as one uint64 seed per instance (an int ``s`` gives ``s + i``)."""
     if seed is None:
         return None
-    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+    if is_int(seed):
+        if not 0 <= seed <= 2**64 - num_envs:
+            raise ValueError(f"seed must be in [0, 2**64 - {num_envs}] (instance i gets seed + i), got {seed}")
         seeds = [int(seed) + i for i in range(num_envs)]
+    elif isinstance(seed, (str, bytes, Mapping)) or not isinstance(seed, Iterable):
+        raise TypeError(f"seed must be an int, a sequence of {num_envs} ints or None, got {type(seed).__name__}")
     else:
         seeds = list(seed)
         if len(seeds) != num_envs:
             raise ValueError(f"seed list must have {num_envs} entries, got {len(seeds)}")
-    if any(s is None or isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
-        raise ValueError(f"seeds must be non-negative ints, got {seed!r}")
+    if not all(is_int(s) and 0 <= s < 2**64 for s in seeds):
+        raise ValueError(f"seeds must be ints in [0, 2**64), got {seed!r}")
     return np.asarray(seeds, dtype=np.uint64)
 
 

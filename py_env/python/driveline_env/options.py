@@ -16,6 +16,11 @@ from driveline_env import _core
 OPTION_NAMES: tuple[str, ...] = tuple(_core.OPTION_NAMES)
 
 
+def is_int(value: Any) -> bool:
+    """A Python or NumPy integer, not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
 def _plain(value: Any) -> Any:
     """NumPy scalars and arrays, tuples and enums as plain JSON values."""
     if isinstance(value, Mapping):
@@ -112,10 +117,14 @@ def open_batch(
     ``driveline_env.remote``). ``info_fields`` (names) are the info columns a remote batch's
     responses carry, ``None`` for all; an in-process batch returns them all, which costs nothing
     extra. Either way the batch's ``info_fields`` name the columns its ``step`` returns."""
-    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+    if not is_int(num_envs):
         raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    if num_envs < 0:  # (for 0 and for too many, the engine's message states the range)
+        raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+    if seed is not None and not (is_int(seed) and 0 <= seed < 2**64):
+        raise ValueError(f"seed must be an int in [0, 2**64), got {seed!r}")
+    if threads is not None and not is_int(threads):
+        raise TypeError(f"threads must be an int or None, got {type(threads).__name__}")
     info_fields = info_selection(info_fields)
     if backend in (None, "inprocess"):
         problem = info_selection_error(info_fields, _core.info_names())

@@ -75,6 +75,13 @@ class DrivelineVecEnv(VecEnv):
         self._info_fields = fields
         self._actions: np.ndarray | None = None
 
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """SB3's ``seed``: instance *i* gets ``seed + i`` at the next ``reset``. A seed the batch
+        cannot take is an error here, not at that reset, and the seeds set before stay."""
+        if seed is not None:
+            _seeds(seed, self.num_envs)
+        return super().seed(seed)
+
     def reset(self) -> VecEnvObs:
         for opts in self._options:
             if opts:

@@ -63,6 +63,9 @@ pub enum EnvError {
     NonFiniteAction { index: usize, value: f32 },
     #[error("num_envs must be in 1..={MAX_ENVS}, got {0}")]
     NumEnvs(usize),
+    /// Front ends that take a signed count report a negative one here too.
+    #[error("threads must be at least 1 (None: one per core), got {0}")]
+    Threads(i64),
     #[error("call reset() before step()")]
     NotReset,
     #[error("env {0} has ended its episode and autoreset is disabled: reset it (reset with a mask) before stepping")]
@@ -255,7 +258,7 @@ impl BatchEnv {
     /// A batch of `num_envs` instances of `task` with the JSON `options` (see [`TaskConfig`]).
     /// Instance `i` is seeded with `seed + i` at the first reset unless `reset` is given seeds;
     /// with no seed, one is drawn from the OS. `threads`: threads that step it, the caller
-    /// included (default: all cores).
+    /// included (default: all cores; 0 is an error).
     pub fn new(
         task: &str,
         num_envs: usize,
@@ -263,6 +266,9 @@ impl BatchEnv {
         options: &Value,
         threads: Option<usize>,
     ) -> Result<Self, EnvError> {
+        if threads == Some(0) {
+            return Err(EnvError::Threads(0));
+        }
         let cfg = TaskConfig::from_json(task, options)?;
         let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get()));
         Self::from_config(cfg, num_envs, seed, Threads::Own(threads))

@@ -171,6 +171,9 @@ fn bad_input_is_an_error_and_changes_nothing() {
     assert_eq!((env.state.clone(), env.last_obs.clone()), snapshot);
     b.step(&mut env, &[0.0; 4]).unwrap();
     assert!(BatchEnv::new("TipIn-v0", 0, None, &Value::Null, None).is_err_and(|e| e == EnvError::NumEnvs(0)));
+    let no_threads = BatchEnv::new("TipIn-v0", 4, None, &Value::Null, Some(0)).err().unwrap();
+    assert_eq!(no_threads, EnvError::Threads(0));
+    assert!(no_threads.to_string().contains("threads must be at least 1"));
     assert!(
         BatchEnv::new("TipIn-v0", 1, None, &json!({"lag_tau": "x"}), None)
             .err()

@@ -8,9 +8,11 @@ use crate::tasks::ConfigError;
 
 pub fn env_status(e: EnvError) -> Status {
     match &e {
-        EnvError::Config(_) | EnvError::Shape { .. } | EnvError::NonFiniteAction { .. } | EnvError::Snapshot(_) => {
-            Status::invalid_argument(e.to_string())
-        }
+        EnvError::Config(_)
+        | EnvError::Shape { .. }
+        | EnvError::NonFiniteAction { .. }
+        | EnvError::Snapshot(_)
+        | EnvError::Threads(_) => Status::invalid_argument(e.to_string()),
         EnvError::NumEnvs(n) if *n > MAX_ENVS => Status::resource_exhausted(e.to_string()),
         EnvError::NumEnvs(_) => Status::invalid_argument(e.to_string()),
         EnvError::NotReset | EnvError::NeedsReset(_) => Status::failed_precondition(e.to_string()),
