@@ -233,6 +233,12 @@ def test_errors_become_python_exceptions(server: str) -> None:
         DrivelineVectorEnv("TipIn-v0", 6000, backend=backend)
     with pytest.raises(ValueError, match="backend"):
         DrivelineVectorEnv("TipIn-v0", 2, backend="http://x")
+    # Sizes past the proto's uint32 and bad thread counts say so (they were a protobuf "Value out
+    # of range" and silently ignored).
+    with pytest.raises(ValueError, match=r"num_envs must be in 1\.\.=4294967295 over gRPC, got 1099511627776"):
+        DrivelineVectorEnv("TipIn-v0", 2**40, backend=backend)
+    with pytest.raises(ValueError, match="threads must be at least 1"):
+        DrivelineVectorEnv("TipIn-v0", 2, backend=backend, threads=0)
     venv = DrivelineVectorEnv("TipIn-v0", 2, backend=backend, autoreset_mode="disabled", episode_seconds=0.01)
     with pytest.raises(RuntimeError, match="reset"):
         venv.step(np.zeros((2, 1)))

@@ -116,7 +116,8 @@ def open_batch(
     process, no server needed), or ``"grpc://HOST:PORT"`` (a ``driveline serve`` server; see
     ``driveline_env.remote``). ``info_fields`` (names) are the info columns a remote batch's
     responses carry, ``None`` for all; an in-process batch returns them all, which costs nothing
-    extra. Either way the batch's ``info_fields`` name the columns its ``step`` returns."""
+    extra. Either way the batch's ``info_fields`` name the columns its ``step`` returns.
+    ``threads`` step an in-process batch; a remote one is stepped by the server's threads."""
     if not is_int(num_envs):
         raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
     if num_envs < 0:  # (for 0 and for too many, the engine's message states the range)
@@ -135,8 +136,10 @@ def open_batch(
         from driveline_env.remote import RemoteBatch, parse_backend
 
         address, stream, tls = parse_backend(backend)
-        if int(num_envs) < 1:
-            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        if not 1 <= num_envs < 2**32:  # the proto's uint32 (the server states its own limit)
+            raise ValueError(f"num_envs must be in 1..={2**32 - 1} over gRPC, got {num_envs}")
+        if threads is not None and threads < 1:  # the server's threads step it, but a bad count is bad
+            raise ValueError(f"threads must be at least 1 (None: one per core), got {threads}")
         return RemoteBatch(
             address, task_name(task), int(num_envs), options, seed=seed, stream=stream, tls=tls, info_fields=info_fields
         )
