@@ -52,6 +52,10 @@ def test_frf_errors() -> None:
         ident.frf(u, u, 10.0, [1.0], method="welch")
     with pytest.raises(ValueError, match="one-dimensional"):
         ident.frf(np.ones((2, 5)), np.ones((2, 5)), 10.0)
+    with pytest.raises(ValueError, match="nfft must be at least 1, got -1"):
+        ident.frf(u, u, 10.0, [1.0], nfft=-1)
+    with pytest.raises(TypeError, match="nfft must be an int, got float"):
+        ident.frf(u, u, 10.0, [1.0], nfft=4096.5)
 
 
 def test_parametric_templates() -> None:
@@ -66,6 +70,18 @@ def test_parametric_templates() -> None:
         ident.parametric_templates(ranges={"Nope": (1, 1)})
     with pytest.raises(ValueError, match="output"):
         ident.parametric_templates(output="torque")
+    # Negative counts, non-finite numbers and malformed ranges say which argument (they were an
+    # OverflowError, "invalid JSON" and an AttributeError).
+    with pytest.raises(ValueError, match="levels must be at least 1, got -1"):
+        ident.parametric_templates(levels=-1)
+    with pytest.raises(ValueError, match="ranges: numbers must be finite"):
+        ident.parametric_templates(ranges={"Ks": (np.nan, 1.2)})
+    with pytest.raises(ValueError, match="params: numbers must be finite"):
+        ident.parametric_templates(params={"Ks": np.inf})
+    with pytest.raises(ValueError, match=r"ranges\['Ks'\] must be a \(low, high\) pair"):
+        ident.parametric_templates(ranges={"Ks": 1.2})
+    with pytest.raises(TypeError, match="ranges must be a dict"):
+        ident.parametric_templates(ranges=[("Ks", 0.8, 1.2)])
 
 
 def test_nonlinearity_widens_identified_templates() -> None:
@@ -81,3 +97,7 @@ def test_nonlinearity_widens_identified_templates() -> None:
         assert ident.covering_radius(nonlin[:, k], "nichols") > 5 * ident.covering_radius(lin[:, k], "nichols")
     with pytest.raises(ValueError, match="levels"):
         ident.paper_inputs(0)
+    with pytest.raises(ValueError, match="levels must be at least 1, got -2"):
+        ident.paper_inputs(-2)
+    with pytest.raises(ValueError, match=r"inputs must be \(amplitude, zeta, omega_n\) triples"):
+        ident.identified_templates(freqs, [(100.0, 1.0)])

@@ -46,6 +46,22 @@ def test_errors() -> None:
         driveline_env.simulate(input=[[0.0, 1.0], [0.0, 2.0]])
     with pytest.raises(ValueError, match="ZETA|zeta|> 0"):
         driveline_env.simulate(100.0, filter=(0.0, 3.0))
+    # NaN and infinity, which JSON cannot carry to the engine, name their argument (they were
+    # "invalid JSON" errors); so do a malformed filter and a step that is not a number.
+    nan, inf = float("nan"), float("inf")
+    for kwargs, error, match in [
+        ({"step": nan}, ValueError, "step must be finite, got nan"),
+        ({"step": inf}, ValueError, "step must be finite, got inf"),
+        ({"step": 100.0, "onset": nan}, ValueError, "onset must be finite"),
+        ({"step": 100.0, "filter": (1.0, nan)}, ValueError, "filter omega_n must be finite"),
+        ({"step": 100.0, "filter": (1.0,)}, ValueError, r"filter must be \(zeta, omega_n\)"),
+        ({"step": 100.0, "ramp": inf}, ValueError, "ramp must be finite"),
+        ({"step": "big"}, TypeError, "step must be a number, got str"),
+        ({"input": [[0.0, 1.0], [0.1, nan]]}, ValueError, r"input: row 2 \(t, te\) = \(0.1, nan\) is not finite"),
+        ({"step": 100.0, "params": {"Ks": nan}}, ValueError, "params: numbers must be finite"),
+    ]:
+        with pytest.raises(error, match=match):
+            driveline_env.simulate(**kwargs)
 
 
 def test_params_and_stub() -> None:

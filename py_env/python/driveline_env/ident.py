@@ -11,13 +11,14 @@ phase, taken in (−360°, 0°]).
 
 from __future__ import annotations
 
-import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from driveline_env import _core
+from driveline_env.options import count_arg, json_arg
 
 #: The paper's design frequencies [rad/s] (Fig. 9).
 DESIGN_FREQUENCIES = (0.5, 1.0, 2.0, 5.0, 12.0, 15.0, 18.0, 20.0)
@@ -51,8 +52,29 @@ def frf(
     :raises ValueError: mismatched or non-finite records, frequencies at or above Nyquist, an input
         without energy at a frequency.
     """
-    re, im = _core.frf(_vector("u", u), _vector("y", y), float(fs), _vector("freqs", freqs), int(nfft), method)
+    u, y, freqs = _vector("u", u), _vector("y", y), _vector("freqs", freqs)
+    re, im = _core.frf(u, y, float(fs), freqs, count_arg("nfft", nfft), method)
     return re + 1j * im
+
+
+def _pair(name: str, value: Any) -> list[float]:
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a (low, high) pair of numbers, got {value!r}") from None
+    return [lo, hi]
+
+
+def _triples(inputs: Any) -> list[tuple[float, float, float]]:
+    """Identification inputs as ``(amplitude, ζ, ωn)`` float triples."""
+    out = []
+    for i in inputs:
+        try:
+            a, zeta, wn = (float(v) for v in i)
+        except (TypeError, ValueError):
+            raise ValueError(f"inputs must be (amplitude, zeta, omega_n) triples of numbers, got {i!r}") from None
+        out.append((a, zeta, wn))
+    return out
 
 
 def _points(points: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -89,10 +111,11 @@ def parametric_templates(
     unchanged). Returns a complex array of shape (plants, len(freqs)); column ``k`` is the
     template at ``freqs[k]``."""
     ranges = ROBUST_RANGES if ranges is None else ranges
-    plain = {str(k): [float(lo), float(hi)] for k, (lo, hi) in ranges.items()}
-    re, im = _core.parametric_frf(
-        _vector("freqs", freqs), json.dumps(plain), int(levels), json.dumps(params or {}), output
-    )
+    if not isinstance(ranges, Mapping):
+        raise TypeError(f"ranges must be a dict of NAME: (low, high), got {type(ranges).__name__}")
+    plain = {str(k): _pair(f"ranges[{k!r}]", r) for k, r in ranges.items()}
+    grid = (json_arg("ranges", plain), count_arg("levels", levels), json_arg("params", params or {}))
+    re, im = _core.parametric_frf(_vector("freqs", freqs), *grid, output)
     return re + 1j * im
 
 
@@ -108,7 +131,7 @@ def paper_inputs(levels: int = 3) -> list[tuple[float, float, float]]:
     """The paper's input set on a grid: ``levels`` equally spaced values of each of amplitude,
     ζ and ωn (``levels**3`` inputs: steps through ωn²/(s²+2ζωn s+ωn²)), amplitude slowest."""
     try:
-        return [tuple(x) for x in _core.paper_inputs(int(levels))]
+        return [tuple(x) for x in _core.paper_inputs(count_arg("levels", levels))]
     except ValueError as e:
         raise ValueError(str(e)) from None
 
@@ -136,7 +159,7 @@ def identified_templates(
     ``torque_limits`` (``None``: unlimited, not with the compensator). Returns a complex array of
     shape (inputs, len(freqs)); column ``k`` is the template at ``freqs[k]``. Runs in Rust, the
     inputs in parallel."""
-    inputs = paper_inputs() if inputs is None else [tuple(map(float, i)) for i in inputs]
+    inputs = paper_inputs() if inputs is None else _triples(inputs)
     lim = None if torque_limits is None else (float(torque_limits[0]), float(torque_limits[1]))
     re, im = _core.identified_frf(
         _vector("freqs", freqs),
@@ -144,11 +167,11 @@ def identified_templates(
         linear=bool(linear),
         compensator=bool(compensator),
         omega_b=None if omega_b is None else float(omega_b),
-        params=json.dumps(params or {}),
+        params=json_arg("params", params or {}),
         output=output,
         fs=float(fs),
-        samples=int(samples),
-        nfft=int(nfft),
+        samples=count_arg("samples", samples),
+        nfft=count_arg("nfft", nfft),
         method=method,
         torque_limits=lim,
     )
@@ -214,7 +237,7 @@ def templates(
     if source not in ("identified", "parametric", "both"):
         raise ValueError(f'source must be "identified", "parametric" or "both", got {source!r}')
     freqs = _vector("freqs", freqs)
-    inputs = paper_inputs() if inputs is None else [tuple(map(float, i)) for i in inputs]
+    inputs = paper_inputs() if inputs is None else _triples(inputs)
     parts_off, parts_on = [], []
     if source in ("identified", "both"):
         common = {"params": params, "output": output, "method": method, **record}

@@ -34,6 +34,25 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def json_arg(name: str, value: Any) -> str:
+    """``value`` as the JSON an engine call reads. JSON has no NaN or infinity, so one of those is
+    a ``ValueError`` naming the argument here (the engine would only see malformed JSON)."""
+    try:
+        return json.dumps(_plain(value), allow_nan=False)
+    except ValueError:
+        raise ValueError(f"{name}: numbers must be finite, got {value!r}") from None
+
+
+def count_arg(name: str, value: Any, minimum: int = 1) -> int:
+    """An integer argument of at least ``minimum`` (``TypeError``/``ValueError`` otherwise; a
+    negative one would be an ``OverflowError`` from the binding's unsigned type)."""
+    if not is_int(value):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
+    if value < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {value}")
+    return int(value)
+
+
 def config_json(options: Mapping[str, Any]) -> str:
     """The options as the JSON object `BatchEnv` reads; unknown names are reported by the engine."""
     plain = {k: _plain(v) for k, v in options.items() if v is not None}

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from typing import Any
 
 import numpy as np
 
 from driveline_env import _core
-from driveline_env.options import _plain
+from driveline_env.options import json_arg
 
 
 def simulate(
@@ -53,29 +52,44 @@ def simulate(
     if step is not None:
         if filter is not None and ramp is not None:
             raise ValueError("filter= and ramp= cannot be combined")
+        spec: dict[str, Any] = {"kind": "step", "to": _number("step", step), "onset": _number("onset", onset)}
         if filter is not None:
-            zeta, omega_n = filter
-            spec: dict[str, Any] = {"kind": "filtered", "to": step, "onset": onset, "zeta": zeta, "omega_n": omega_n}
+            if isinstance(filter, (str, bytes)) or not hasattr(filter, "__len__") or len(filter) != 2:
+                raise ValueError(f"filter must be (zeta, omega_n), got {filter!r}")
+            zeta, omega_n = _number("filter zeta", filter[0]), _number("filter omega_n", filter[1])
+            spec.update(kind="filtered", zeta=zeta, omega_n=omega_n)
         elif ramp is not None:
-            spec = {"kind": "ramp", "to": step, "onset": onset, "duration": ramp}
-        else:
-            spec = {"kind": "step", "to": step, "onset": onset}
+            spec.update(kind="ramp", duration=_number("ramp", ramp))
     elif isinstance(input, (str, os.PathLike)):
         spec = {"kind": "csv", "path": os.fspath(input)}
     else:
         rows = np.asarray(input, dtype=float)
         if rows.ndim != 2 or rows.shape[1] != 2:
             raise ValueError(f"input rows must have shape (M, 2) = (t, te), got {rows.shape}")
+        bad = np.flatnonzero(~np.isfinite(rows).all(axis=1))
+        if bad.size:
+            raise ValueError(f"input: row {bad[0] + 1} (t, te) = {tuple(rows[bad[0]].tolist())} is not finite")
         spec = {"kind": "table", "rows": rows.tolist()}
     return _core.simulate(
-        json.dumps(_plain(spec)),
+        json_arg("input", spec),
         duration=float(duration),
         rate=float(rate),
         linear=bool(linear),
-        params=json.dumps(_plain(params or {})),
+        params=json_arg("params", params or {}),
         scheme=scheme,
         substep=substep,
         compensator=bool(compensator),
         omega_b=None if omega_b is None else float(omega_b),
         torque_limits=None if torque_limits is None else (float(torque_limits[0]), float(torque_limits[1])),
     )
+
+
+def _number(name: str, value: Any) -> float:
+    """A finite float argument (JSON, the engine's input, has no NaN or infinity)."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}") from None
+    if not np.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {x}")
+    return x
