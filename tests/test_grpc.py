@@ -229,6 +229,9 @@ def test_errors_become_python_exceptions(server: str) -> None:
         DrivelineVectorEnv("TipIn-v0", 2, backend=backend, lag_tau="slow")
     with pytest.raises(ValueError, match="unknown task"):
         DrivelineVectorEnv("Nope-v0", 2, backend=backend)
+    # NaN reached the server as JSON null, "the default": it is refused by name now.
+    with pytest.raises(ValueError, match="config.lag_tau: NaN is not a finite number"):
+        DrivelineVectorEnv("TipIn-v0", 2, backend=backend, lag_tau=float("nan"))
     with pytest.raises(ResourceExhaustedError, match="max-envs"):
         DrivelineVectorEnv("TipIn-v0", 6000, backend=backend)
     with pytest.raises(ValueError, match="backend"):

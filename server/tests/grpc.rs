@@ -264,6 +264,41 @@ async fn errors_map_to_status_codes_and_spare_other_batches() {
     let e =
         c.create_batch(bad_config(pb::BatchConfig { lag_tau: Some(-1.0), ..Default::default() })).await.unwrap_err();
     assert!(e.code() == Code::InvalidArgument && e.message().contains("lag_tau"));
+    // Non-finite numbers, which JSON would carry as `null` ("the default"), and enum values this
+    // server does not know are refused by name, in CreateBatch and GetSpec alike.
+    let tip =
+        |t1: f64| pb::scenario::Kind::TipIn(pb::TipInScenario { t0: 0.0, t1, onset: 0.1, zeta: 1.0, omega_n: 3.0 });
+    let nan_params: std::collections::HashMap<String, f64> = [("Ks".to_owned(), f64::NAN)].into();
+    for (config, needle) in [
+        (
+            pb::BatchConfig { lag_tau: Some(f64::NAN), ..Default::default() },
+            "config.lag_tau: NaN is not a finite number",
+        ),
+        (pb::BatchConfig { control_period: Some(f64::INFINITY), ..Default::default() }, "config.control_period: inf"),
+        (
+            pb::BatchConfig {
+                noise: Some(pb::Noise { kind: Some(pb::noise::Kind::Scale(f64::NAN)) }),
+                ..Default::default()
+            },
+            "config.noise.scale: NaN",
+        ),
+        (pb::BatchConfig { params: nan_params, ..Default::default() }, "config.params[\"Ks\"]: NaN"),
+        (
+            pb::BatchConfig {
+                scenario: Some(pb::Scenario { kind: Some(tip(f64::NEG_INFINITY)) }),
+                ..Default::default()
+            },
+            "config.scenario.tip_in.t1: -inf",
+        ),
+        (pb::BatchConfig { observe: 9, ..Default::default() }, "config.observe: unknown value 9"),
+        (pb::BatchConfig { autoreset_mode: -2, ..Default::default() }, "config.autoreset_mode: unknown value -2"),
+    ] {
+        let e = c.create_batch(bad_config(config.clone())).await.unwrap_err();
+        assert!(e.code() == Code::InvalidArgument && e.message().contains(needle), "{needle}: {}", e.message());
+        let spec = pb::GetSpecRequest { task: "TipIn-v0".into(), config: Some(config) };
+        let e = c.get_spec(spec).await.unwrap_err();
+        assert!(e.code() == Code::InvalidArgument && e.message().contains(needle), "{needle}: {}", e.message());
+    }
     let e = c
         .create_batch(pb::CreateBatchRequest { task: "Nope-v0".into(), num_envs: 1, seed: None, config: None })
         .await

@@ -8,80 +8,112 @@ use crate::input::InputProfile;
 use crate::proto as pb;
 use crate::tasks::{Observe, TaskConfig, channels};
 
-/// A proto `BatchConfig` as the JSON options `TaskConfig::from_json` reads.
-pub fn config_to_json(c: Option<&pb::BatchConfig>) -> Value {
-    let Some(c) = c else { return Value::Null };
+/// A proto `BatchConfig` as the JSON options `TaskConfig::from_json` reads. JSON has no NaN or
+/// infinity (serde_json turns them into `null`, which reads as "the default"), so a non-finite
+/// number is refused here, naming its field; so is an enum value this server does not know
+/// (proto3 keeps unknown values, which would read as unspecified).
+pub fn config_to_json(c: Option<&pb::BatchConfig>) -> Result<Value, Status> {
+    let Some(c) = c else { return Ok(Value::Null) };
     let mut m = Map::new();
     if !c.params.is_empty() {
-        m.insert("params".into(), json!(c.params));
+        let p: Result<Map<String, Value>, Status> =
+            c.params.iter().map(|(k, &v)| Ok((k.clone(), num(&format!("params[{k:?}]"), v)?))).collect();
+        m.insert("params".into(), Value::Object(p?));
     }
     if let Some(r) = &c.randomize {
-        let f: Map<String, Value> = r.factors.iter().map(|(k, v)| (k.clone(), json!([v.low, v.high]))).collect();
-        m.insert("randomize".into(), Value::Object(f));
+        let f: Result<Map<String, Value>, Status> = (r.factors.iter())
+            .map(|(k, v)| {
+                let at = |end: &str| format!("randomize.factors[{k:?}].{end}");
+                Ok((k.clone(), json!([num(&at("low"), v.low)?, num(&at("high"), v.high)?])))
+            })
+            .collect();
+        m.insert("randomize".into(), Value::Object(f?));
     }
     if let Some(n) = &c.noise {
         match &n.kind {
             Some(pb::noise::Kind::Scale(s)) => {
-                m.insert("noise".into(), json!(s));
+                m.insert("noise".into(), num("noise.scale", *s)?);
             }
             Some(pb::noise::Kind::Std(s)) => {
-                m.insert("noise".into(), json!(s.std));
+                let std: Result<Map<String, Value>, Status> =
+                    s.std.iter().map(|(k, &v)| Ok((k.clone(), num(&format!("noise.std[{k:?}]"), v)?))).collect();
+                m.insert("noise".into(), Value::Object(std?));
             }
             None => {}
         }
     }
+    let opt = |name: &str, v: Option<f64>| v.map(|v| num(name, v)).transpose();
     let mut put = |k: &str, v: Option<Value>| {
         if let Some(v) = v {
             m.insert(k.into(), v);
         }
     };
     put("delay_steps", c.delay_steps.map(Value::from));
-    put("lag_tau", c.lag_tau.map(Value::from));
-    put("control_period", c.control_period.map(Value::from));
-    put("episode_seconds", c.episode_seconds.map(Value::from));
-    put("substep", c.substep.map(Value::from));
+    put("lag_tau", opt("lag_tau", c.lag_tau)?);
+    put("control_period", opt("control_period", c.control_period)?);
+    put("episode_seconds", opt("episode_seconds", c.episode_seconds)?);
+    put("substep", opt("substep", c.substep)?);
     put("compensator", c.compensator.map(Value::from));
-    put("omega_b", c.omega_b.map(Value::from));
+    put("omega_b", opt("omega_b", c.omega_b)?);
     put("noop_model", c.noop_model.map(Value::from));
-    put(
-        "scenario",
-        c.scenario.as_ref().and_then(|s| match &s.kind {
-            Some(pb::scenario::Kind::TipIn(t)) => {
-                Some(json!({"t0": t.t0, "t1": t.t1, "onset": t.onset, "zeta": t.zeta, "omega_n": t.omega_n}))
-            }
-            Some(pb::scenario::Kind::Speed(p)) => {
-                Some(json!({"points": p.points.iter().map(|q| [q.t, q.v]).collect::<Vec<_>>()}))
-            }
-            None => None,
-        }),
-    );
+    let scenario = match c.scenario.as_ref().and_then(|s| s.kind.as_ref()) {
+        Some(pb::scenario::Kind::TipIn(t)) => {
+            let f = |name: &str, v: f64| num(&format!("scenario.tip_in.{name}"), v);
+            Some(json!({
+                "t0": f("t0", t.t0)?, "t1": f("t1", t.t1)?, "onset": f("onset", t.onset)?,
+                "zeta": f("zeta", t.zeta)?, "omega_n": f("omega_n", t.omega_n)?,
+            }))
+        }
+        Some(pb::scenario::Kind::Speed(p)) => {
+            let points: Result<Vec<Value>, Status> = (p.points.iter().enumerate())
+                .map(|(i, q)| {
+                    let at = |end: &str| format!("scenario.speed.points[{i}].{end}");
+                    Ok(json!([num(&at("t"), q.t)?, num(&at("v"), q.v)?]))
+                })
+                .collect();
+            Some(json!({ "points": points? }))
+        }
+        None => None,
+    };
+    put("scenario", scenario);
     if let Some(w) = &c.reward_weights {
         let mut wm = Map::new();
         for (k, v) in [("track", w.track), ("jerk", w.jerk), ("torque_rate", w.torque_rate)] {
             if let Some(v) = v {
-                wm.insert(k.into(), Value::from(v));
+                wm.insert(k.into(), num(&format!("reward_weights.{k}"), v)?);
             }
         }
         put("reward_weights", Some(Value::Object(wm)));
     }
-    put(
-        "observe",
-        match pb::Observe::try_from(c.observe) {
-            Ok(pb::Observe::Full) => Some("full".into()),
-            Ok(pb::Observe::Default) => Some("default".into()),
-            _ => None,
-        },
-    );
-    put(
-        "autoreset_mode",
-        match pb::AutoresetMode::try_from(c.autoreset_mode) {
-            Ok(pb::AutoresetMode::NextStep) => Some("next_step".into()),
-            Ok(pb::AutoresetMode::SameStep) => Some("same_step".into()),
-            Ok(pb::AutoresetMode::Disabled) => Some("disabled".into()),
-            _ => None,
-        },
-    );
-    Value::Object(m)
+    let observe = match pb::Observe::try_from(c.observe) {
+        Ok(pb::Observe::Full) => Some("full".into()),
+        Ok(pb::Observe::Default) => Some("default".into()),
+        Ok(pb::Observe::Unspecified) => None,
+        Err(_) => return Err(unknown_enum("observe", c.observe)),
+    };
+    put("observe", observe);
+    let autoreset = match pb::AutoresetMode::try_from(c.autoreset_mode) {
+        Ok(pb::AutoresetMode::NextStep) => Some("next_step".into()),
+        Ok(pb::AutoresetMode::SameStep) => Some("same_step".into()),
+        Ok(pb::AutoresetMode::Disabled) => Some("disabled".into()),
+        Ok(pb::AutoresetMode::Unspecified) => None,
+        Err(_) => return Err(unknown_enum("autoreset_mode", c.autoreset_mode)),
+    };
+    put("autoreset_mode", autoreset);
+    Ok(Value::Object(m))
+}
+
+/// A finite config number as JSON, or the error naming its field `config.{name}`.
+fn num(name: &str, v: f64) -> Result<Value, Status> {
+    if v.is_finite() {
+        Ok(Value::from(v))
+    } else {
+        Err(Status::invalid_argument(format!("config.{name}: {v} is not a finite number")))
+    }
+}
+
+fn unknown_enum(name: &str, v: i32) -> Status {
+    Status::invalid_argument(format!("config.{name}: unknown value {v}"))
 }
 
 /// A resolved configuration on the wire.

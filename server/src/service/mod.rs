@@ -164,7 +164,7 @@ type StepStreamOut = Pin<Box<dyn Stream<Item = Result<pb::StepStreamResponse, St
 impl DrivelineEnv for DrivelineService {
     async fn get_spec(&self, req: Request<pb::GetSpecRequest>) -> Result<Response<pb::GetSpecResponse>, Status> {
         let req = req.into_inner();
-        let cfg = TaskConfig::from_json(&req.task, &config_to_json(req.config.as_ref())).map_err(config_status)?;
+        let cfg = TaskConfig::from_json(&req.task, &config_to_json(req.config.as_ref())?).map_err(config_status)?;
         Ok(Response::new(pb::GetSpecResponse { spec: Some(spec_to_proto(&cfg)) }))
     }
 
@@ -173,7 +173,7 @@ impl DrivelineEnv for DrivelineService {
         req: Request<pb::CreateBatchRequest>,
     ) -> Result<Response<pb::CreateBatchResponse>, Status> {
         let req = req.into_inner();
-        let cfg = TaskConfig::from_json(&req.task, &config_to_json(req.config.as_ref())).map_err(config_status)?;
+        let cfg = TaskConfig::from_json(&req.task, &config_to_json(req.config.as_ref())?).map_err(config_status)?;
         let spec = spec_to_proto(&cfg);
         let registry = self.registry.clone();
         let entry = blocking(move || registry.create(cfg, req.num_envs as usize, req.seed)).await?;
