@@ -216,7 +216,40 @@ def test_final_observations_only_on_steps_where_an_instance_ended(server: str, s
         else:
             assert not a[3].any() and fa is None and fb is None
     for b in batches:
-        close_batch(b)
+        close_batch(b, "test")
+
+
+@pytest.mark.parametrize("backend", ["inprocess", "stream", "unary"])
+def test_closed_envs_raise_closed_environment_error(server: str, backend: str) -> None:
+    """Every env class, on every backend: after ``close()`` any use raises Gymnasium's
+    ``ClosedEnvironmentError`` (in-process the batch went on working; remotely each call failed
+    its own way), and closing again does nothing. A remote batch is freed on the server."""
+    b = {"inprocess": None, "stream": f"grpc://{server}", "unary": f"grpc://{server}?stream=0"}[backend]
+    vec = DrivelineVectorEnv("TipIn-v0", 2, backend=b)
+    single = driveline_env.DrivelineEnv(backend=b)
+    sb3 = DrivelineVecEnv("TipIn-v0", n_envs=2, backend=b)
+    vec.reset(seed=0), single.reset(seed=0), sb3.reset()
+    ids = [e._batch.batch_id for e in (vec, single, sb3)] if b else []
+    for e in (vec, single, sb3):
+        e.close()
+        e.close()
+    uses = [
+        lambda: vec.step(np.zeros(2)),
+        lambda: vec.reset(seed=1),
+        vec.get_state,
+        vec.plant_state,
+        lambda: single.step(0.0),
+        single.reset,
+        lambda: sb3.step(np.zeros((2, 1))),
+        sb3.reset,
+        lambda: sb3.set_state(b"x"),
+    ]
+    for use in uses:
+        with pytest.raises(gym.error.ClosedEnvironmentError, match="is closed"):
+            use()
+    if ids:
+        listed = pb_grpc.DrivelineEnvStub(grpc.insecure_channel(server)).ListBatches(pb.ListBatchesRequest())
+        assert not set(ids) & {s.batch_id for s in listed.batches}
 
 
 def test_errors_become_python_exceptions(server: str) -> None:

@@ -238,7 +238,7 @@ class DrivelineVectorEnv(VectorEnv):
         return self._batch.plant_state()
 
     def close_extras(self, **kwargs: Any) -> None:
-        close_batch(self._batch)
+        self._batch = close_batch(getattr(self, "_batch", None), "DrivelineVectorEnv")
 
 
 class DrivelineEnv(gym.Env):
@@ -278,7 +278,7 @@ class DrivelineEnv(gym.Env):
         self.info_names: list[str] = self.spec_dict["info_fields"]
         problem = info_selection_error(info_fields, self.info_names)
         if problem:
-            close_batch(self._batch)
+            self._batch = close_batch(self._batch, "DrivelineEnv")
             raise ValueError(problem)
         #: The fields of a step's info dict. The batch returns them all (one instance's are few
         #: bytes, and rendering reads some), and the dict takes these.
@@ -346,5 +346,5 @@ class DrivelineEnv(gym.Env):
         return self._batch.plant_state()[0]
 
     def close(self) -> None:
-        close_batch(self._batch)
+        self._batch = close_batch(getattr(self, "_batch", None), "DrivelineEnv")
         super().close()

@@ -74,11 +74,30 @@ def task_name(task: str) -> str:
     return task.removeprefix("driveline_env/")
 
 
-def close_batch(batch: Any) -> None:
-    """Frees a batch's remote resources (nothing to do in-process)."""
+def close_batch(batch: Any, owner: str) -> ClosedBatch:
+    """Frees a batch (its server's resources, or its memory in-process) and returns what stands
+    in for it in ``owner``, the env class that held it."""
     close = getattr(batch, "close", None)
     if close is not None:
         close()
+    return batch if isinstance(batch, ClosedBatch) else ClosedBatch(owner)
+
+
+class ClosedBatch:
+    """A closed env's batch: any use is Gymnasium's ``ClosedEnvironmentError`` on every backend
+    (in-process the batch went on working, remotely each call failed its own way), and closing
+    again does nothing."""
+
+    def __init__(self, owner: str) -> None:
+        self._owner = owner
+
+    def close(self) -> None:
+        pass
+
+    def __getattr__(self, name: str) -> Any:
+        from gymnasium.error import ClosedEnvironmentError
+
+        raise ClosedEnvironmentError(f"this {self._owner} is closed (close() was called): create a new one")
 
 
 def info_selection(fields: Iterable[str] | None) -> list[str] | None:

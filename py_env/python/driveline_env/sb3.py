@@ -128,7 +128,7 @@ class DrivelineVecEnv(VecEnv):
         self._batch.set_state(_snapshot_bytes(state))
 
     def close(self) -> None:
-        close_batch(self._batch)
+        self._batch = close_batch(getattr(self, "_batch", None), "DrivelineVecEnv")
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         if attr_name not in self._attrs:
