@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from driveline_agents import metrics
+from driveline_agents import cli, metrics
 from driveline_env import DrivelineVectorEnv
 
 #: A step tip-in: the pedal filter fast enough to be a step at the 10 ms control period.
@@ -393,9 +393,9 @@ def main(argv: list[str] | None = None) -> int:
         "--tasks", nargs="+", default=["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0", "SpeedTrackingRobust-v0"]
     )
     ap.add_argument("--controllers", nargs="+", default=None)
-    ap.add_argument("--episodes", type=int, default=32, help="random scenarios per seed block")
+    ap.add_argument("--episodes", type=cli.count(1), default=32, help="random scenarios per seed block")
     ap.add_argument(
-        "--seeds", type=int, default=1, metavar="N",
+        "--seeds", type=cli.count(1), default=1, metavar="N",
         help="seed blocks per cell: N × EPISODES random scenarios, seeds 0, 1, ...; each block its own (Ray) task",
     )  # fmt: skip
     ap.add_argument("--backend", default=None)
@@ -421,4 +421,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main, "python -m driveline_agents.benchmark"))

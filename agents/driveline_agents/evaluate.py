@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from driveline_agents import cli
 from driveline_env import DrivelineVectorEnv
 
 
@@ -84,7 +85,7 @@ def controller_factories(designs: str = "agents/designs") -> dict[str, Callable[
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.evaluate", description="Score every controller.")
     ap.add_argument("--task", default="TipIn-v0")
-    ap.add_argument("--envs", type=int, default=64, help="episodes (one per instance, seeds 0..envs-1)")
+    ap.add_argument("--envs", type=cli.count(1), default=64, help="episodes (one per instance, seeds 0..envs-1)")
     ap.add_argument("--designs", default="agents/designs")
     ap.add_argument("--backend", default=None, help="grpc://HOST:PORT to run on a server")
     args = ap.parse_args(argv)
@@ -102,4 +103,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main, "python -m driveline_agents.evaluate"))

@@ -11,6 +11,7 @@ comes from the Rust simulation.
 
 from __future__ import annotations
 
+import argparse
 import re
 import sys
 from pathlib import Path
@@ -85,8 +86,9 @@ def plot_compensator(csv: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    results = Path(args[0] if args else "results")
+    ap = argparse.ArgumentParser(prog="python -m driveline_agents.paper_figures", description=__doc__.split("\n\n")[0])
+    ap.add_argument("results", nargs="?", type=Path, default=Path("results"), help="the CSVs' folder")
+    results = ap.parse_args(argv).results
     csvs = sorted(p for p in results.glob("paper_fig*_*nm.csv") if FIGURE_NAME.search(p.name))
     if not csvs:
         print(f"error: no paper_fig*_*nm.csv in {results} (run `driveline paper --out {results}`)", file=sys.stderr)

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import scipy.optimize
 
+from driveline_agents import cli
 from driveline_agents.plant import LinearPlant
 
 Bound = Callable[[float], float]
@@ -649,13 +650,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.qft", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     cmp = sub.add_parser("compare", help="the tightest shuffle-damping spec each plant set allows")
-    cmp.add_argument("--starts", type=int, default=4)
+    cmp.add_argument("--starts", type=cli.count(1), default=4)
     d = sub.add_parser("design", help="design the driveline loop and write JSON + PNGs")
     d.add_argument("--task", default="TipIn-v0", help="task whose control period the design is validated at")
     d.add_argument("--compensator", action="store_true", help="design for the plant behind the compensator")
     d.add_argument("--source", default="both", choices=["identified", "parametric", "both"])
-    d.add_argument("--starts", type=int, default=6, help="optimiser starts")
-    d.add_argument("--episodes", type=int, default=64, help="episodes of the time-domain validation")
+    d.add_argument("--starts", type=cli.count(1), default=6, help="optimiser starts")
+    d.add_argument("--episodes", type=cli.count(1), default=64, help="episodes of the time-domain validation")
     d.add_argument("--out", type=Path, default=Path("agents/designs"))
     args = ap.parse_args(argv)
     if args.cmd == "compare":
@@ -700,4 +701,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main, "python -m driveline_agents.qft"))

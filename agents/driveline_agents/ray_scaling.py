@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from driveline_agents import benchmark, ray_utils
+from driveline_agents import benchmark, cli, ray_utils
 
 TASKS = ["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0"]
 CONTROLLERS = ["PassThrough", "PID", "LQG", "QFT"]
@@ -148,9 +148,9 @@ def rllib_scaling(envs_per_runner: int, fragment: int = 64, rounds: int = 4) -> 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.ray_scaling", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--episodes", type=int, default=32)
-    ap.add_argument("--envs-per-runner", type=int, default=64)
-    ap.add_argument("--sweep-timesteps", type=int, default=200_000)
+    ap.add_argument("--episodes", type=cli.count(1), default=32)
+    ap.add_argument("--envs-per-runner", type=cli.count(1), default=64)
+    ap.add_argument("--sweep-timesteps", type=cli.count(1), default=200_000)
     ap.add_argument("--no-sweep", action="store_true", help="leave out the training sweep")
     ap.add_argument("--no-rllib", action="store_true", help="leave out RLlib")
     ap.add_argument("--out", type=Path, default=Path("results"))
@@ -233,4 +233,4 @@ def _rllib_lines(rows: list[dict[str, Any]], envs: int) -> list[str]:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main, "python -m driveline_agents.ray_scaling"))

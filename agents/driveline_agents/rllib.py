@@ -19,6 +19,8 @@ import argparse
 import time
 from typing import Any
 
+from driveline_agents import cli
+
 
 def env_id(task: str) -> str:
     """The Gymnasium id RLlib's EnvRunners can make without importing anything first."""
@@ -116,9 +118,9 @@ def _train(config: Any, iterations: int, log: bool) -> list[dict[str, float]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.rllib", description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="TipIn-v0")
-    ap.add_argument("--iterations", type=int, default=10)
-    ap.add_argument("--env-runners", type=int, default=1)
-    ap.add_argument("--envs-per-runner", type=int, default=64)
+    ap.add_argument("--iterations", type=cli.count(1), default=10)
+    ap.add_argument("--env-runners", type=cli.count(0), default=1)
+    ap.add_argument("--envs-per-runner", type=cli.count(1), default=64)
     ap.add_argument("--compensator", action="store_true")
     ap.add_argument("--backend", default=None, help="grpc://HOST:PORT: every runner steps its batch on that server")
     ap.add_argument(
@@ -136,4 +138,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main, "python -m driveline_agents.rllib"))

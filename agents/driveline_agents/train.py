@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from driveline_agents import cli
+
 ALGOS = ("ppo", "sac", "td3")
 #: Defaults per algorithm (overridable with ``--hp key=value``).
 HYPERPARAMS: dict[str, dict[str, Any]] = {
@@ -78,19 +80,44 @@ def _parse_hp(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def make_model(algo: str, env: Any, seed: int, hp: dict[str, Any], tensorboard: str | None = None) -> Any:
+def _algo_class(algo: str) -> Any:
     import stable_baselines3 as sb3
-    from stable_baselines3.common.noise import NormalActionNoise
 
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
+    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+
+
+#: The constructor arguments ``make_model`` sets itself, not hyper-parameters.
+_FIXED = {"self", "policy", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model"}
+
+
+def check_hp(algo: str, hp: dict[str, Any]) -> None:
+    """``ValueError`` naming the hyper-parameters ``algo``'s SB3 class does not take (checked
+    before any environment is made; SB3 would raise a ``TypeError`` after)."""
+    import inspect
+
+    known = set(inspect.signature(_algo_class(algo).__init__).parameters) - _FIXED
+    unknown = sorted(set(hp) - known)
+    if unknown:
+        raise ValueError(f"unknown {algo} hyper-parameter(s) {unknown}; known: {', '.join(sorted(known))}")
+
+
+def make_model(algo: str, env: Any, seed: int, hp: dict[str, Any], tensorboard: str | None = None) -> Any:
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    check_hp(algo, hp)
     kwargs = {**HYPERPARAMS[algo], **hp}
-    cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+    cls = _algo_class(algo)
     if algo == "td3":
         # ``action_noise``: the standard deviation of TD3's Gaussian exploration noise.
         std = float(kwargs.pop("action_noise", 0.1))
         kwargs["action_noise"] = NormalActionNoise(np.zeros(1), std * np.ones(1))
-    return cls("MlpPolicy", env, seed=seed, verbose=0, tensorboard_log=tensorboard, device="cpu", **kwargs)
+    try:
+        return cls("MlpPolicy", env, seed=seed, verbose=0, tensorboard_log=tensorboard, device="cpu", **kwargs)
+    except (AssertionError, TypeError) as e:
+        # SB3 checks hyper-parameter values with asserts (a learning rate that is a string).
+        raise ValueError(f"{algo} hyper-parameters {hp}: {e}") from None
 
 
 class SB3Policy:
@@ -195,6 +222,8 @@ def train(
     the last call (how a Ray Tune trial reports progress to its scheduler)."""
     import torch
 
+    hp = dict(hp or {})
+    check_hp(algo, hp)
     if tensorboard is not None:
         try:
             import tensorboard as _tb  # noqa: F401
@@ -216,7 +245,6 @@ def train(
         return residual_env(base, residual) if residual else base
 
     env = VecNormalize(make_env(n_envs, seed), gamma=0.99)
-    hp = dict(hp or {})
     model = make_model(algo, env, seed, hp, tensorboard)
     name = name or f"{algo}_{task.split('-')[0].lower()}{'_comp' if compensator else ''}_s{seed}"
     target = None if out is None else Path(out) / name
@@ -284,9 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.train", description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="TipIn-v0")
     ap.add_argument("--algo", nargs="+", default=["ppo"], choices=ALGOS, help="several: a sweep over them")
-    ap.add_argument("--timesteps", type=int, default=400_000)
-    ap.add_argument("--seed", nargs="+", type=int, default=[0], help="several: a sweep over them")
-    ap.add_argument("--n-envs", type=int, default=16)
+    ap.add_argument("--timesteps", type=cli.count(1), default=400_000)
+    ap.add_argument("--seed", nargs="+", type=cli.count(0), default=[0], help="several: a sweep over them")
+    ap.add_argument("--n-envs", type=cli.count(1), default=16)
     ap.add_argument(
         "--compensator", nargs="?", const="on", default="off", choices=("off", "on", "both"),
         help="train with the compensator (on); both: a sweep over off and on",
@@ -304,14 +332,14 @@ def main(argv: list[str] | None = None) -> int:
         help="run the sweep as Ray Tune trials: on a local Ray cluster started for it, or on the cluster "
         "at ADDRESS (auto, ray://head:10001); extra [ray]",
     )  # fmt: skip
-    ap.add_argument("--ray-workers", type=int, default=None, help="CPUs of the local Ray cluster (default: all)")
-    ap.add_argument("--eval-episodes", type=int, default=32)
-    ap.add_argument("--eval-freq", type=int, default=0, help="evaluate every N steps during training (0: off)")
-    ap.add_argument("--checkpoint-freq", type=int, default=0, help="save a checkpoint every N steps (0: off)")
+    ap.add_argument("--ray-workers", type=cli.count(1), default=None, help="local Ray cluster CPUs (default: all)")
+    ap.add_argument("--eval-episodes", type=cli.count(1), default=32)
+    ap.add_argument("--eval-freq", type=cli.count(0), default=0, help="evaluate every N steps during training (0: off)")
+    ap.add_argument("--checkpoint-freq", type=cli.count(0), default=0, help="save a checkpoint every N steps (0: off)")
     ap.add_argument("--tensorboard", default=None, metavar="DIR")
     ap.add_argument("--progress", action="store_true", help="show a progress bar")
     ap.add_argument(
-        "--residual", type=float, default=0.0, metavar="NM",
+        "--residual", type=cli.finite(0.0), default=0.0, metavar="NM",
         help="actions correct the driver's demand by up to NM N·m (0: actions are the torque itself)",
     )  # fmt: skip
     a = ap.parse_args(argv)
@@ -350,4 +378,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main, "python -m driveline_agents.train"))

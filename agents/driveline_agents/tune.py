@@ -14,6 +14,7 @@ import itertools
 import warnings
 from typing import Any
 
+from driveline_agents import cli
 from driveline_agents.controllers import LQG, PID, PassThrough, SurgeDamping
 from driveline_agents.evaluate import evaluate
 
@@ -60,7 +61,7 @@ def search(name: str, task: str, envs: int = 32, seed: int = 0) -> list[tuple[fl
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.tune", description=__doc__)
     ap.add_argument("--task", default="TipIn-v0")
-    ap.add_argument("--envs", type=int, default=32)
+    ap.add_argument("--envs", type=cli.count(1), default=32)
     args = ap.parse_args(argv)
     for name in _CLASSES:
         ranked = search(name, args.task, args.envs)
@@ -72,4 +73,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main, "python -m driveline_agents.tune"))
