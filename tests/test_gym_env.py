@@ -236,6 +236,23 @@ def test_bad_inputs_raise_and_leave_the_batch_usable() -> None:
     venv.reset(seed=2**64 - 4)  # the largest base seed for 4 instances
 
 
+def test_finite_actions_past_float32s_range_are_clipped_like_others() -> None:
+    """A float64 action too large for float32 (1e40) is clipped into [-1, 1] like 1e30, not made
+    inf (an error, after NumPy's overflow warning); NaN and inf are still errors."""
+    envs = [DrivelineVectorEnv("TipIn-v0", 3) for _ in range(2)]
+    for e in envs:
+        e.reset(seed=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        big = envs[0].step(np.array([1e40, -1e300, 0.5]))
+    same = envs[1].step(np.array([1.0, -1.0, 0.5], dtype=np.float32))
+    for x, y in zip(big[:4], same[:4], strict=True):
+        np.testing.assert_array_equal(x, y)
+    for bad in (np.inf, -np.inf, np.nan):
+        with pytest.raises(ValueError, match="finite"):
+            envs[0].step(np.array([0.0, bad, 0.0]))
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

@@ -84,9 +84,12 @@ def as_actions(actions: Any, num_envs: int) -> np.ndarray:
     ):
         return actions.reshape(num_envs)
     try:
-        a = np.asarray(actions, dtype=np.float32)
+        a = np.asarray(actions, dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise ValueError(f"actions must be numbers, got {type(actions).__name__}: {e}") from None
+    # The engine clips finite actions into [-1, 1]; clipping before the cast to float32 keeps a
+    # finite value beyond float32's range (1e40) from becoming inf, an error. NaN and inf stay.
+    a = np.where(np.isfinite(a), np.clip(a, -1.0, 1.0), a).astype(np.float32)
     if a.shape not in shapes and not (num_envs == 1 and a.shape in ((), (1,), (1, 1))):
         raise ValueError(f"actions must have shape ({num_envs}, 1) or ({num_envs},), got {a.shape}")
     return np.ascontiguousarray(a.reshape(num_envs))
