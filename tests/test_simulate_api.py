@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 from pathlib import Path
 
@@ -67,6 +68,19 @@ def test_errors() -> None:
 def test_params_and_stub() -> None:
     p = driveline_env.params()
     assert p["Ks"] == 10000.0 and len(p) == 27
+    # Overrides as a dict or its JSON; NaN (which JSON cannot carry) is named, not "invalid JSON".
+    assert driveline_env.params({"Ks": 2e4})["Ks"] == driveline_env.params('{"Ks": 2e4}')["Ks"] == 2e4
+    with pytest.raises(ValueError, match="params: numbers must be finite"):
+        driveline_env.params({"Ks": float("nan")})
+    with pytest.raises(ValueError, match="Ks"):
+        driveline_env.params({"Ks": -1.0})
+    specs = [
+        driveline_env.task_spec("driveline_env/TipIn-v0", {"lag_tau": 0.1}),
+        driveline_env.task_spec("TipIn-v0", '{"lag_tau": 0.1}'),
+    ]
+    assert [json.loads(s)["config"]["lag_tau"] for s in specs] == [0.1, 0.1]
+    with pytest.raises(ValueError, match="lag_tau"):
+        driveline_env.task_spec("TipIn-v0", {"lag_tau": float("inf")})
     stub = (Path(driveline_env.__file__).parent / "_core.pyi").read_text()
     public = [n for n in dir(_core) if not n.startswith("_")]
     for name in public:

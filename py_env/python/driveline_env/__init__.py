@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import gymnasium
 
-from driveline_env._core import BatchEnv, info_names, params, task_spec, tasks
+from driveline_env._core import BatchEnv, info_names, tasks
 from driveline_env.envs import DrivelineEnv, DrivelineVectorEnv
+from driveline_env.options import params, task_spec
 from driveline_env.sim import simulate
 
 __all__ = [

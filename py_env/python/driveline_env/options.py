@@ -64,6 +64,19 @@ def config_json(options: Mapping[str, Any]) -> str:
     return json.dumps(plain)
 
 
+def params(overrides: Mapping[str, float] | str | None = None) -> dict[str, float]:
+    """The effective plant parameters: the paper's preset with ``overrides`` (by the paper's
+    symbols, a dict or its JSON), validated (``ValueError`` naming a bad one)."""
+    text = overrides if isinstance(overrides, str) else json_arg("params", dict(overrides or {}))
+    return _core.params(text)
+
+
+def task_spec(task: str, config: Mapping[str, Any] | str | None = None) -> str:
+    """The specification of ``task`` under the options ``config`` (a dict or its JSON), as JSON."""
+    text = config if isinstance(config, str) else config_json(config or {})
+    return _core.task_spec(task_name(task), text)
+
+
 def task_spec_dict(task: str, options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The spec of ``task`` under ``options`` (a Gymnasium id or a task name), as a dict."""
     return json.loads(_core.task_spec(task_name(task), config_json(options or {})))
