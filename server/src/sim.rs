@@ -147,6 +147,14 @@ impl Trajectory {
     }
 }
 
+impl SimConfig {
+    /// Output samples of a run, `t = 0` included (a float's rounding just below a whole count
+    /// does not lose the last sample); meaningful for a finite duration and rate.
+    pub fn samples(&self) -> usize {
+        (self.duration * self.rate * (1.0 + 1e-12)).floor() as usize + 1
+    }
+}
+
 /// Simulates `input` from the configured initial state and samples every output.
 pub fn simulate(config: &SimConfig, input: &InputProfile) -> Result<Trajectory, SimError> {
     let opt = |name: &'static str, message: &str| SimError::Option { name, message: message.to_owned() };
@@ -156,7 +164,7 @@ pub fn simulate(config: &SimConfig, input: &InputProfile) -> Result<Trajectory, 
     if !(config.rate.is_finite() && config.rate > 0.0) {
         return Err(opt("rate", "must be a finite rate > 0 Hz"));
     }
-    let samples = (config.duration * config.rate * (1.0 + 1e-12)).floor() as usize + 1;
+    let samples = config.samples();
     if samples > 50_000_000 {
         return Err(opt("rate", "duration × rate exceeds 50 million samples"));
     }

@@ -522,6 +522,24 @@ async fn batches_beyond_the_message_limit_are_refused_at_creation() {
     assert!(err.message().contains("decoded message length too large"), "{}", err.message());
     let actions = pb::Tensor { shape: vec![most, 1], data: vec![0.0; most as usize], ..Default::default() };
     c.step(pb::StepRequest { batch_id: id, actions: Some(actions), ..Default::default() }).await.unwrap();
+    // A Simulate whose response would pass the limit is refused before it runs (it failed only
+    // once encoded, after the whole simulation), naming the largest record that fits; that one runs.
+    let sim = |duration: f64, rate: f64| pb::SimulateRequest {
+        input: Some(pb::simulate_request::Input::Step(pb::StepInput { to: 100.0, ..Default::default() })),
+        duration,
+        rate,
+        ..Default::default()
+    };
+    let err = c.simulate(sim(1000.0, 1000.0)).await.unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted, "{err:?}");
+    assert!(
+        err.message().contains("1000001 samples") && err.message().contains("--max-message-mib"),
+        "{}",
+        err.message()
+    );
+    let most: f64 = err.message().rsplit("at most ").next().unwrap().split(' ').next().unwrap().parse().unwrap();
+    let fits = c.simulate(sim((most - 1.0) / 1000.0, 1000.0)).await.unwrap().into_inner();
+    assert_eq!(fits.data.unwrap().shape[0] as f64, most);
 }
 
 /// A bounded load test: 32 concurrent clients create, step and close batches for a fixed time;

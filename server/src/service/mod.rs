@@ -334,6 +334,20 @@ impl DrivelineEnv for DrivelineService {
         if cfg.duration * cfg.rate > 10_000_000.0 {
             return Err(Status::resource_exhausted("duration × rate: at most 10 million samples per Simulate call"));
         }
+        // Refused before simulating: a response above the message limit would fail only once
+        // encoded, after the whole run (seconds of work for a long record).
+        let row_bytes = 8 * crate::sim::COLUMNS.len();
+        let limit = self.registry.max_message_bytes;
+        if cfg.duration.is_finite() && cfg.rate.is_finite() && cfg.duration > 0.0 && cfg.rate > 0.0 {
+            let bytes = cfg.samples().saturating_mul(row_bytes).saturating_add(1024);
+            if bytes > limit {
+                return Err(Status::resource_exhausted(format!(
+                    "duration × rate: {} samples would take about {bytes} bytes, above the server's message limit of {limit} bytes (--max-message-mib); ask for at most {} samples (a lower rate or a shorter duration)",
+                    cfg.samples(),
+                    limit.saturating_sub(1024) / row_bytes
+                )));
+            }
+        }
         let traj = blocking(move || crate::sim::simulate(&cfg, &input).map_err(sim_status)).await?;
         let cols = crate::sim::COLUMNS;
         let rows = traj.len();
