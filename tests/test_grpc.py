@@ -252,6 +252,28 @@ def test_closed_envs_raise_closed_environment_error(server: str, backend: str) -
         assert not set(ids) & {s.batch_id for s in listed.batches}
 
 
+def test_backend_urls_are_parsed_strictly() -> None:
+    """Everything a backend URL says is used or refused: no port, a path, credentials or an unknown
+    query option were ignored (a typo such as ``?strem=0`` silently kept the stream)."""
+    from driveline_env.remote import parse_backend
+
+    assert parse_backend("grpc://127.0.0.1:50051") == ("127.0.0.1:50051", True, False)
+    assert parse_backend("grpcs://[::1]:1/?stream=0") == ("[::1]:1", False, True)
+    for url, match in [
+        ("grpc://127.0.0.1:50051?strem=0", r"unknown option\(s\) \['strem'\]; known: stream"),
+        ("grpc://127.0.0.1", "give the server's port"),
+        ("grpc://127.0.0.1:99999", "give the server's port"),
+        ("grpc://:50051", "must look like"),
+        ("grpc://h:1/v1", "nothing may follow HOST:PORT"),
+        ("grpc://user:secret@h:1", "no credentials in the URL"),
+        ("grpc://h:1?stream=0&stream=1", "stream must be 0 or 1"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            parse_backend(url)
+        with pytest.raises(ValueError, match=match):
+            DrivelineVectorEnv("TipIn-v0", 2, backend=url)
+
+
 def test_errors_become_python_exceptions(server: str) -> None:
     backend = f"grpc://{server}"
     with pytest.raises(ValueError, match="Ks"):

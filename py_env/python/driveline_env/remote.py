@@ -234,14 +234,29 @@ def _flags(resp: pb.StepResponse, has_finals: bool) -> tuple[np.ndarray, np.ndar
 
 
 def parse_backend(backend: str) -> tuple[str, bool, bool]:
-    """``grpc[s]://HOST:PORT[?stream=0|1]`` → (address, stream, tls)."""
+    """``grpc[s]://HOST:PORT[?stream=0|1]`` → (address, stream, tls). Anything else in the URL (no
+    port, a path, credentials, an unknown query option) is a ``ValueError``, not ignored."""
     url = urlsplit(backend)
-    if url.scheme not in ("grpc", "grpcs") or not url.netloc:
+    if url.scheme not in ("grpc", "grpcs") or not url.hostname:
         raise ValueError(f"backend must look like grpc://HOST:PORT or grpcs://HOST:PORT, got {backend!r}")
-    stream = parse_qs(url.query).get("stream", ["1"])[0]
-    if stream not in ("0", "1"):
+    try:
+        port = url.port
+    except ValueError:
+        port = 0
+    if not port:
+        raise ValueError(f"backend {backend!r}: give the server's port, 1 to 65535 (grpc://HOST:PORT)")
+    if url.username is not None or url.password is not None:
+        raise ValueError(f"backend {backend!r}: no credentials in the URL (set DRIVELINE_AUTH_TOKEN for a token)")
+    if url.path not in ("", "/") or url.fragment:
+        raise ValueError(f"backend {backend!r}: nothing may follow HOST:PORT but ?stream=0|1")
+    query = parse_qs(url.query, keep_blank_values=True)
+    unknown = sorted(set(query) - {"stream"})
+    if unknown:
+        raise ValueError(f"backend {backend!r}: unknown option(s) {unknown}; known: stream")
+    stream = query.get("stream", ["1"])
+    if len(stream) != 1 or stream[0] not in ("0", "1"):
         raise ValueError(f"backend {backend!r}: stream must be 0 or 1")
-    return url.netloc, stream == "1", url.scheme == "grpcs"
+    return url.netloc, stream[0] == "1", url.scheme == "grpcs"
 
 
 def _tls_ca() -> bytes | None:
