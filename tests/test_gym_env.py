@@ -236,6 +236,36 @@ def test_bad_inputs_raise_and_leave_the_batch_usable() -> None:
     venv.reset(seed=2**64 - 4)  # the largest base seed for 4 instances
 
 
+def test_overlapping_calls_from_two_threads_say_why() -> None:
+    """A step releases the GIL, so another thread's call can meet it: that call is a RuntimeError
+    saying so (PyO3's own message was "Already borrowed"), and the batch steps on."""
+    import threading
+    import time
+
+    n = 200_000  # a step of tens of milliseconds
+    venv = DrivelineVectorEnv("TipIn-v0", n)
+    venv.reset(seed=0)
+    started, done = threading.Event(), []
+
+    def long_step() -> None:
+        started.set()
+        done.append(venv.step(np.zeros(n, dtype=np.float32))[0].shape)
+
+    t = threading.Thread(target=long_step)
+    t.start()
+    started.wait()
+    time.sleep(0.002)
+    with pytest.raises(RuntimeError, match="in use by another thread's call"):
+        for _ in range(1000):  # until one lands inside the other thread's step
+            venv.step(np.zeros(n, dtype=np.float32))
+            if done:
+                break
+    t.join()
+    assert done == [(n, 7)]
+    venv.step(np.zeros(n, dtype=np.float32))
+    venv.close()
+
+
 def test_finite_actions_past_float32s_range_are_clipped_like_others() -> None:
     """A float64 action too large for float32 (1e40) is clipped into [-1, 1] like 1e30, not made
     inf (an error, after NumPy's overflow warning); NaN and inf are still errors."""

@@ -100,6 +100,15 @@ pub(crate) type StepResult<'py> = (
     Option<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<bool>>)>,
 );
 
+/// The error of a call on a batch that another thread's call is still using: `reset`, `step` and
+/// the state calls release the GIL while they run, so two threads' calls can meet (PyO3's own
+/// message, "Already borrowed", does not say why).
+fn busy(e: impl std::fmt::Display) -> PyErr {
+    pyo3::exceptions::PyRuntimeError::new_err(format!(
+        "this batch is in use by another thread's call ({e}): calls on one batch cannot overlap; give each thread its own env"
+    ))
+}
+
 #[pymethods]
 impl PyBatchEnv {
     #[new]
@@ -118,16 +127,17 @@ impl PyBatchEnv {
     /// returns every instance's observation, shape (num_envs, obs_dim), float32.
     #[pyo3(signature = (seeds=None, mask=None))]
     fn reset<'py>(
-        &mut self,
-        py: Python<'py>,
+        slf: &Bound<'py, Self>,
         seeds: Option<PyReadonlyArray1<'py, u64>>,
         mask: Option<PyReadonlyArray1<'py, bool>>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let (n, d) = (self.inner.num_envs(), self.inner.obs_dim());
+        let (py, mut this) = (slf.py(), slf.try_borrow_mut().map_err(busy)?);
+        let this = &mut *this;
+        let (n, d) = (this.inner.num_envs(), this.inner.obs_dim());
         let seeds = seeds.as_ref().map(|s| s.as_slice()).transpose()?;
         let mask = mask.as_ref().map(|m| m.as_slice()).transpose()?;
         let mut obs = vec![0.0f32; n * d];
-        let env = &mut self.inner;
+        let env = &mut this.inner;
         py.detach(|| env.reset(seeds, mask, &mut obs)).map_err(env_err)?;
         to_2d(py, obs, n, d)
     }
@@ -136,20 +146,22 @@ impl PyBatchEnv {
     /// returns (obs, reward, terminated, truncated, info[num_envs, len(info_names)],
     /// (final_obs, final_mask) in same-step autoreset mode on a step in which an instance ended,
     /// else None; as the gRPC backend, whose responses carry them only then).
-    fn step<'py>(&mut self, py: Python<'py>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
-        let (n, d) = (self.inner.num_envs(), self.inner.obs_dim());
+    fn step<'py>(slf: &Bound<'py, Self>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
+        let (py, mut this) = (slf.py(), slf.try_borrow_mut().map_err(busy)?);
+        let this = &mut *this;
+        let (n, d) = (this.inner.num_envs(), this.inner.obs_dim());
         let actions = actions.as_slice()?;
-        let out = &mut self.outputs;
+        let out = &mut this.outputs;
         let obs = out.obs.take(py, || PyArray2::zeros(py, [n, d], false));
         let reward = out.reward.take(py, || PyArray1::zeros(py, n, false));
         let terminated = out.terminated.take(py, || PyArray1::zeros(py, n, false));
         let truncated = out.truncated.take(py, || PyArray1::zeros(py, n, false));
         let info = out.info.take(py, || PyArray2::zeros(py, [n, INFO_LEN], false));
         // Same-step autoreset writes only the rows of the instances that ended: fresh zeroed arrays.
-        let same_step = self.inner.config().autoreset_mode == AutoresetMode::SameStep;
+        let same_step = this.inner.config().autoreset_mode == AutoresetMode::SameStep;
         let mut final_obs = if same_step { vec![0.0f32; n * d] } else { Vec::new() };
         let mut final_mask = if same_step { vec![false; n] } else { Vec::new() };
-        let env = &mut self.inner;
+        let env = &mut this.inner;
         // SAFETY: each array is new or held by its pool alone (see `Recycled::take`), C-contiguous
         // and of the step's shape, and no other borrow of it exists, so nothing else reads or
         // writes it while the step does. The step writes every element of these five.
@@ -202,16 +214,18 @@ impl PyBatchEnv {
     /// The batch's complete state (plant, RNGs, clocks, scenarios, actuator and compensator
     /// memory, last observations) as bytes, for `set_state` on a batch of the same task,
     /// options and size.
-    fn get_state<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
-        let env = &self.inner;
+    fn get_state<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyBytes>> {
+        let (py, this) = (slf.py(), slf.try_borrow().map_err(busy)?);
+        let env = &this.inner;
         let bytes = py.detach(|| env.snapshot());
-        PyBytes::new(py, &bytes)
+        Ok(PyBytes::new(py, &bytes))
     }
 
     /// Restores a `get_state` snapshot bit-exactly; a snapshot of another configuration or a
     /// corrupt one raises ValueError and leaves the batch unchanged.
-    fn set_state(&mut self, py: Python<'_>, state: &[u8]) -> PyResult<()> {
-        let env = &mut self.inner;
+    fn set_state(slf: &Bound<'_, Self>, state: &[u8]) -> PyResult<()> {
+        let (py, mut this) = (slf.py(), slf.try_borrow_mut().map_err(busy)?);
+        let env = &mut this.inner;
         py.detach(|| env.restore(state)).map_err(env_err)
     }
 
