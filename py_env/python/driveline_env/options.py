@@ -79,7 +79,7 @@ def task_spec(task: str, config: Mapping[str, Any] | str | None = None) -> str:
 
 def task_spec_dict(task: str, options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The spec of ``task`` under ``options`` (a Gymnasium id or a task name), as a dict."""
-    return json.loads(_core.task_spec(task_name(task), config_json(options or {})))
+    return json.loads(task_spec(task, options))
 
 
 def task_name(task: str) -> str:
