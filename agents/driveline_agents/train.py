@@ -106,7 +106,6 @@ def check_hp(algo: str, hp: dict[str, Any]) -> None:
 def make_model(algo: str, env: Any, seed: int, hp: dict[str, Any], tensorboard: str | None = None) -> Any:
     from stable_baselines3.common.noise import NormalActionNoise
 
-    check_hp(algo, hp)
     kwargs = {**HYPERPARAMS[algo], **hp}
     cls = _algo_class(algo)
     if algo == "td3":

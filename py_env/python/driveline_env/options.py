@@ -171,8 +171,6 @@ def open_batch(
     ``threads`` step an in-process batch; a remote one is stepped by the server's threads."""
     if not is_int(num_envs):
         raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
-    if num_envs < 0:  # (for 0 and for too many, the engine's message states the range)
-        raise ValueError(f"num_envs must be at least 1, got {num_envs}")
     if seed is not None and not (is_int(seed) and 0 <= seed < 2**64):
         raise ValueError(f"seed must be an int in [0, 2**64), got {seed!r}")
     if threads is not None and not is_int(threads):

@@ -16,9 +16,7 @@ pub fn config_to_json(c: Option<&pb::BatchConfig>) -> Result<Value, Status> {
     let Some(c) = c else { return Ok(Value::Null) };
     let mut m = Map::new();
     if !c.params.is_empty() {
-        let p: Result<Map<String, Value>, Status> =
-            c.params.iter().map(|(k, &v)| Ok((k.clone(), num(&format!("params[{k:?}]"), v)?))).collect();
-        m.insert("params".into(), Value::Object(p?));
+        m.insert("params".into(), nums("params", &c.params)?);
     }
     if let Some(r) = &c.randomize {
         let f: Result<Map<String, Value>, Status> = (r.factors.iter())
@@ -35,9 +33,7 @@ pub fn config_to_json(c: Option<&pb::BatchConfig>) -> Result<Value, Status> {
                 m.insert("noise".into(), num("noise.scale", *s)?);
             }
             Some(pb::noise::Kind::Std(s)) => {
-                let std: Result<Map<String, Value>, Status> =
-                    s.std.iter().map(|(k, &v)| Ok((k.clone(), num(&format!("noise.std[{k:?}]"), v)?))).collect();
-                m.insert("noise".into(), Value::Object(std?));
+                m.insert("noise".into(), nums("noise.std", &s.std)?);
             }
             None => {}
         }
@@ -110,6 +106,13 @@ fn num(name: &str, v: f64) -> Result<Value, Status> {
     } else {
         Err(Status::invalid_argument(format!("config.{name}: {v} is not a finite number")))
     }
+}
+
+/// A map of finite config numbers as a JSON object (see [`num`]), its fields `config.{name}[key]`.
+fn nums(name: &str, values: &std::collections::HashMap<String, f64>) -> Result<Value, Status> {
+    let checked: Result<Map<String, Value>, Status> =
+        values.iter().map(|(k, &v)| Ok((k.clone(), num(&format!("{name}[{k:?}]"), v)?))).collect();
+    Ok(Value::Object(checked?))
 }
 
 fn unknown_enum(name: &str, v: i32) -> Status {

@@ -339,11 +339,11 @@ impl DrivelineEnv for DrivelineService {
         let row_bytes = 8 * crate::sim::COLUMNS.len();
         let limit = self.registry.max_message_bytes;
         if cfg.duration.is_finite() && cfg.rate.is_finite() && cfg.duration > 0.0 && cfg.rate > 0.0 {
-            let bytes = cfg.samples().saturating_mul(row_bytes).saturating_add(1024);
+            let samples = cfg.samples();
+            let bytes = samples.saturating_mul(row_bytes).saturating_add(1024);
             if bytes > limit {
                 return Err(Status::resource_exhausted(format!(
-                    "duration × rate: {} samples would take about {bytes} bytes, above the server's message limit of {limit} bytes (--max-message-mib); ask for at most {} samples (a lower rate or a shorter duration)",
-                    cfg.samples(),
+                    "duration × rate: {samples} samples would take about {bytes} bytes, above the server's message limit of {limit} bytes (--max-message-mib); ask for at most {} samples (a lower rate or a shorter duration)",
                     limit.saturating_sub(1024) / row_bytes
                 )));
             }
