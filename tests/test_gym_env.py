@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import warnings
 
 import gymnasium as gym
@@ -263,6 +264,20 @@ def test_overlapping_calls_from_two_threads_say_why() -> None:
     t.join()
     assert done == [(n, 7)]
     venv.step(np.zeros(n, dtype=np.float32))
+    # Reads meet the step the same way (they said PyO3's "Already mutably borrowed").
+    b = venv._batch
+    for read in (lambda: b.num_envs, lambda: b.spec, lambda: repr(b), b.plant_state, lambda: pickle.dumps(b)):
+        done.clear()
+        t = threading.Thread(target=long_step)
+        started.clear()
+        t.start()
+        started.wait()
+        time.sleep(0.002)
+        with pytest.raises(RuntimeError, match="in use by another thread's call"):
+            while not done:
+                read()
+        t.join()
+    assert b.num_envs == n
     venv.close()
 
 

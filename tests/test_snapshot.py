@@ -4,14 +4,19 @@ are refused and change nothing."""
 
 from __future__ import annotations
 
+import copy
 import pickle
 
+import grpc
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import driveline_env  # noqa: F401 - registers the envs
-from driveline_env import DrivelineVectorEnv
+from driveline_env import DrivelineVectorEnv, _core
+from driveline_env._proto import driveline_pb2 as pb
+from driveline_env._proto import driveline_pb2_grpc as pb_grpc
+from driveline_env.remote import RemoteBatch, _restored
 from driveline_env.sb3 import DrivelineVecEnv
 
 
@@ -121,4 +126,93 @@ def test_snapshots_move_between_backends(server: str) -> None:
     assert_traces_equal(trace(back, 47, 30), trace(local, 47, 30))
     with pytest.raises(ValueError, match="checksum"):
         remote.set_state(local.get_state()[:-1] + b"\0")
+    remote.close()
+
+
+def twins(env: object) -> list:
+    """The env through pickle and through ``copy.deepcopy``."""
+    return [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+
+
+def batch_ids(server: str) -> set[str]:
+    listed = pb_grpc.DrivelineEnvStub(grpc.insecure_channel(server)).ListBatches(pb.ListBatchesRequest())
+    return {b.batch_id for b in listed.batches}
+
+
+@pytest.mark.parametrize("backend", ["inprocess", "stream", "unary"])
+def test_envs_pickle_and_copy_into_twins_that_go_on_alone(server: str, backend: str) -> None:
+    """pickle and ``copy.deepcopy`` of every env class make a new batch (on the same server, over
+    gRPC) restored from the env's snapshot: the twin continues bit-exactly, stepping it leaves the
+    original where it was, and it keeps the original's options and info selection. (Before, each
+    raised "cannot pickle 'driveline_env._core.BatchEnv' object".)"""
+    b = {"inprocess": None, "stream": f"grpc://{server}", "unary": f"grpc://{server}?stream=0"}[backend]
+    opts = {"episode_seconds": 0.3, "compensator": True, "autoreset_mode": "same_step"}
+    vec = DrivelineVectorEnv("TipInRobust-v0", 3, backend=b, info_fields=["jerk_rms_sq"], **opts)
+    vec.reset(seed=7)
+    trace(vec, 0, 9)
+    kept = vec.get_state()
+    copies = twins(vec)
+    got = [trace(t, 9, 40) for t in copies]  # through episode ends
+    assert vec.get_state() == kept
+    want = trace(vec, 9, 40)
+    for g, t in zip(got, copies, strict=True):
+        assert_traces_equal(g, want)
+        assert t.info_fields == ["jerk_rms_sq"] and t.config == vec.config
+    if b:
+        ids = {vec._batch.batch_id, *(t._batch.batch_id for t in copies)}
+        assert len(ids) == 3 and ids <= batch_ids(server)
+        for t in copies:
+            t.close()
+        assert not ids - {vec._batch.batch_id} & batch_ids(server)
+
+    single = gym.make("driveline_env/TipIn-v0", backend=b)  # with gym.make's wrappers
+    single.reset(seed=3)
+    for k in range(12):
+        single.step(actions(k, 1)[0])
+    kept = single.unwrapped.get_state()
+    for t in twins(single):
+        single.unwrapped.set_state(kept)
+        for k in range(12, 30):
+            (o1, *r1), (o2, *r2) = t.step(actions(k, 1)[0]), single.step(actions(k, 1)[0])
+            np.testing.assert_array_equal(o1, o2)
+            assert r1 == r2
+        t.close()
+
+    sb3 = DrivelineVecEnv("TipIn-v0", n_envs=2, seed=1, backend=b, episode_seconds=0.2)
+    sb3.reset()
+    kept = sb3.get_state()
+    for t in twins(sb3):
+        sb3.set_state(kept)
+        for k in range(30):
+            for x, y in zip(t.step(actions(k, 2))[:3], sb3.step(actions(k, 2))[:3], strict=True):
+                np.testing.assert_array_equal(x, y)
+        t.close()
+
+    for e in (vec, single, sb3):
+        e.close()
+        for t in twins(e):  # a closed env copies into a closed one
+            with pytest.raises(gym.error.ClosedEnvironmentError, match="is closed"):
+                t.reset()
+
+
+def test_batch_copies_keep_threads_and_refuse_what_does_not_fit(server: str) -> None:
+    """A batch's copy keeps its thread count and options; a state that does not fit the batch it
+    names is a ValueError, and a remote one frees the batch it made for it."""
+    b = _core.BatchEnv("TipIn-v0", 2, 0, '{"lag_tau": 0.02}', 2)
+    b.reset(None, None)
+    for t in twins(b):
+        assert (t.threads, t.config, t.get_state()) == (b.threads, b.config, b.get_state())
+    with pytest.raises(ValueError, match="truncated"):
+        _core.BatchEnv._from_state("TipIn-v0", 2, "{}", 1, b"")
+    with pytest.raises(ValueError, match="another task or configuration"):
+        _core.BatchEnv._from_state("TipIn-v0", 2, "{}", 1, b.get_state())
+    remote = RemoteBatch(server, "TipIn-v0", 2, {"lag_tau": 0.02})
+    remote.reset()
+    before = batch_ids(server)
+    twin = pickle.loads(pickle.dumps(remote))
+    assert twin.__reduce__()[1][:4] == (server, "TipIn-v0", 2, {"lag_tau": 0.02})
+    with pytest.raises(ValueError, match="instances"):
+        _restored(server, "TipIn-v0", 3, {"lag_tau": 0.02}, True, False, 30.0, None, remote.get_state())
+    assert batch_ids(server) - before == {twin.batch_id}  # the refused one is freed
+    twin.close()
     remote.close()

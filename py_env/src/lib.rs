@@ -32,6 +32,9 @@ fn parse_json(what: &str, text: &str) -> PyResult<Value> {
 #[pyclass(name = "BatchEnv", module = "driveline_env._core")]
 struct PyBatchEnv {
     inner: BatchEnv,
+    /// The options and thread count it was made with, for `__reduce__` (pickle, `copy`).
+    config: String,
+    threads: Option<usize>,
     /// Reused output buffers of `step1`.
     single: StepBuffers,
     /// Output arrays of `step`, written again once Python has let go of them.
@@ -120,7 +123,35 @@ impl PyBatchEnv {
         let threads = threads.map(|t| usize::try_from(t).map_err(|_| env_err(EnvError::Threads(t)))).transpose()?;
         let options = parse_json("config", config)?;
         let inner = BatchEnv::new(task, num_envs, seed, &options, threads).map_err(env_err)?;
-        Ok(Self { inner, single: StepBuffers::default(), outputs: StepArrays::default() })
+        let (config, single, outputs) = (config.to_owned(), StepBuffers::default(), StepArrays::default());
+        Ok(Self { inner, config, threads, single, outputs })
+    }
+
+    /// Pickling and `copy.deepcopy`: a new batch of the same task, options, size and thread
+    /// count, restored from this one's snapshot, so it continues bit-exactly and on its own.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let (py, this) = (slf.py(), Self::get(slf)?);
+        let env = &this.inner;
+        let state = PyBytes::new(py, &py.detach(|| env.snapshot()));
+        let args = (env.config().task.name(), env.num_envs(), this.config.as_str(), this.threads, state);
+        Ok((slf.get_type().getattr("_from_state")?, args.into_pyobject(py)?.into_any()))
+    }
+
+    /// The batch `__reduce__` describes (a class method, so that pickle finds it by name).
+    #[classmethod]
+    fn _from_state(
+        _cls: &Bound<'_, pyo3::types::PyType>,
+        py: Python<'_>,
+        task: &str,
+        num_envs: i64,
+        config: &str,
+        threads: Option<i64>,
+        state: &[u8],
+    ) -> PyResult<Self> {
+        let mut this = Self::new(task, num_envs, None, config, threads)?;
+        let env = &mut this.inner;
+        py.detach(|| env.restore(state)).map_err(env_err)?;
+        Ok(this)
     }
 
     /// Resets the masked instances (all if `mask` is None), reseeding them from `seeds` if given;
@@ -184,15 +215,17 @@ impl PyBatchEnv {
     /// Steps a batch of one instance with the scalar `action`; returns (obs[obs_dim], reward,
     /// terminated, truncated, info as a list): the single-environment path, without the
     /// batch arrays' allocations.
-    fn step1<'py>(&mut self, py: Python<'py>, action: f32) -> PyResult<Step1Result<'py>> {
-        if self.inner.num_envs() != 1 {
+    fn step1<'py>(slf: &Bound<'py, Self>, action: f32) -> PyResult<Step1Result<'py>> {
+        let (py, mut this) = (slf.py(), slf.try_borrow_mut().map_err(busy)?);
+        let this = &mut *this;
+        if this.inner.num_envs() != 1 {
             return Err(PyValueError::new_err(format!(
                 "step1 needs a batch of one instance, this one has {}",
-                self.inner.num_envs()
+                this.inner.num_envs()
             )));
         }
-        let env = &mut self.inner;
-        let b = &mut self.single;
+        let env = &mut this.inner;
+        let b = &mut this.single;
         if b.reward.len() != 1 || b.obs.len() != env.obs_dim() {
             *b = StepBuffers::for_env(env);
         }
@@ -202,11 +235,12 @@ impl PyBatchEnv {
 
     /// True plant state of every instance, shape (num_envs, 7): clutch, backlash, shaft twist
     /// [rad]; engine, transmission, coupling, wheel speed [rad/s].
-    fn plant_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let n = self.inner.num_envs();
+    fn plant_state<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (py, this) = (slf.py(), Self::get(slf)?);
+        let n = this.inner.num_envs();
         let mut out = Vec::with_capacity(n * NX);
         for i in 0..n {
-            out.extend(self.inner.state_of(i).iter().flat_map(|x| x.iter().copied()));
+            out.extend(this.inner.state_of(i).iter().flat_map(|x| x.iter().copied()));
         }
         to_2d(py, out, n, NX)
     }
@@ -215,7 +249,7 @@ impl PyBatchEnv {
     /// memory, last observations) as bytes, for `set_state` on a batch of the same task,
     /// options and size.
     fn get_state<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyBytes>> {
-        let (py, this) = (slf.py(), slf.try_borrow().map_err(busy)?);
+        let (py, this) = (slf.py(), Self::get(slf)?);
         let env = &this.inner;
         let bytes = py.detach(|| env.snapshot());
         Ok(PyBytes::new(py, &bytes))
@@ -230,46 +264,60 @@ impl PyBatchEnv {
     }
 
     #[getter]
-    fn num_envs(&self) -> usize {
-        self.inner.num_envs()
+    fn num_envs(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        Ok(Self::get(slf)?.inner.num_envs())
     }
 
     #[getter]
-    fn obs_dim(&self) -> usize {
-        self.inner.obs_dim()
+    fn obs_dim(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        Ok(Self::get(slf)?.inner.obs_dim())
     }
 
     #[getter]
-    fn threads(&self) -> usize {
-        self.inner.threads()
+    fn threads(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        Ok(Self::get(slf)?.inner.threads())
     }
 
     #[getter]
-    fn task(&self) -> &'static str {
-        self.inner.config().task.name()
+    fn task(slf: &Bound<'_, Self>) -> PyResult<&'static str> {
+        Ok(Self::get(slf)?.inner.config().task.name())
     }
 
     /// The resolved configuration as JSON.
     #[getter]
-    fn config(&self) -> String {
-        self.inner.config().to_json().to_string()
+    fn config(slf: &Bound<'_, Self>) -> PyResult<String> {
+        Ok(Self::get(slf)?.inner.config().to_json().to_string())
     }
 
     /// The task's specification (observation and action spaces, info fields, configuration) as JSON.
     #[getter]
-    fn spec(&self) -> String {
-        spec_json(self.inner.config()).to_string()
+    fn spec(slf: &Bound<'_, Self>) -> PyResult<String> {
+        Ok(spec_json(Self::get(slf)?.inner.config()).to_string())
     }
 
     /// The names of the info columns `step` returns: all of them, in the spec's order (the gRPC
     /// backend's batches may carry a selection).
     #[getter]
-    fn info_fields(&self) -> Vec<&'static str> {
+    fn info_fields(_slf: &Bound<'_, Self>) -> Vec<&'static str> {
         info_names()
     }
 
-    fn __repr__(&self) -> String {
-        format!("BatchEnv(task={:?}, num_envs={}, threads={})", self.task(), self.num_envs(), self.threads())
+    fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
+        let this = Self::get(slf)?;
+        let env = &this.inner;
+        Ok(format!(
+            "BatchEnv(task={:?}, num_envs={}, threads={})",
+            env.config().task.name(),
+            env.num_envs(),
+            env.threads()
+        ))
+    }
+}
+
+impl PyBatchEnv {
+    /// The batch to read, or [`busy`]'s error while another thread's call has it.
+    fn get<'py>(slf: &Bound<'py, Self>) -> PyResult<PyRef<'py, Self>> {
+        slf.try_borrow().map_err(busy)
     }
 }
 

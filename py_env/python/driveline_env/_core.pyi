@@ -61,7 +61,11 @@ class StepStream:
         """Ends the stream and the connection (idempotent)."""
 
 class BatchEnv:
-    """A batch of driveline environments of one task, stepped in one call (GIL released)."""
+    """A batch of driveline environments of one task, stepped in one call (GIL released).
+
+    Calls on one batch cannot overlap: any call, reads included, made while another thread's
+    call runs raises ``RuntimeError`` saying so (give each thread its own batch).
+    """
 
     def __init__(
         self, task: str, num_envs: int, seed: int | None = None, config: str = "{}", threads: int | None = None
@@ -97,6 +101,15 @@ class BatchEnv:
         """
     def plant_state(self) -> npt.NDArray[np.float64]:
         """True plant state, shape (num_envs, 7)."""
+    def __reduce__(self) -> tuple[Any, tuple[str, int, str, int | None, bytes]]:
+        """Pickling and ``copy.deepcopy``: a new batch of the same task, options, size and
+        threads, restored from this one's snapshot (it continues bit-exactly, on its own)."""
+    @classmethod
+    def _from_state(cls, task: str, num_envs: int, config: str, threads: int | None, state: bytes) -> BatchEnv:
+        """The batch ``__reduce__`` describes.
+
+        :raises ValueError: ``state`` does not fit the batch the other arguments name.
+        """
     @property
     def num_envs(self) -> int: ...
     @property

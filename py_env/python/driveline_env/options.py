@@ -108,6 +108,10 @@ class ClosedBatch:
         pass
 
     def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") or name == "_owner":
+            # What pickle and copy probe for (a closed env pickles into a closed env), and the
+            # owner before a copy has it: absent, not closed.
+            raise AttributeError(name)
         from gymnasium.error import ClosedEnvironmentError
 
         raise ClosedEnvironmentError(f"this {self._owner} is closed (close() was called): create a new one")
