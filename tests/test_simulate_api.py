@@ -81,6 +81,14 @@ def test_params_and_stub() -> None:
     assert [json.loads(s)["config"]["lag_tau"] for s in specs] == [0.1, 0.1]
     with pytest.raises(ValueError, match="lag_tau"):
         driveline_env.task_spec("TipIn-v0", {"lag_tau": float("inf")})
+    # The JSON the low-level functions take: what json.dumps writes for NaN and ±inf is named.
+    for text, token in [('{"Ks": NaN}', "NaN"), ('{"Ks": [1,\n -Infinity]}', "-Infinity")]:
+        with pytest.raises(ValueError, match=f"params: {token} is not a JSON number .line [12], column"):
+            _core.params(text)
+    with pytest.raises(ValueError, match="config: Infinity is not a JSON number"):
+        _core.BatchEnv("TipIn-v0", 1, None, json.dumps({"lag_tau": float("inf")}))
+    with pytest.raises(ValueError, match="params: invalid JSON: expected value"):
+        _core.params('{"Ks": x}')
     stub = (Path(driveline_env.__file__).parent / "_core.pyi").read_text()
     public = [n for n in dir(_core) if not n.startswith("_")]
     for name in public:

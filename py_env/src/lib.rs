@@ -25,7 +25,22 @@ use serde_json::Value;
 use crate::error::{config_err, env_err, sim_err};
 
 fn parse_json(what: &str, text: &str) -> PyResult<Value> {
-    serde_json::from_str(text).map_err(|e| PyValueError::new_err(format!("{what}: invalid JSON: {e}")))
+    serde_json::from_str(text).map_err(|e| {
+        // Python's `json.dumps` writes NaN and ±Infinity, for which JSON has no numbers: name them.
+        let line = text.lines().nth(e.line().saturating_sub(1)).unwrap_or("");
+        let near = |back: usize| line.get(e.column().saturating_sub(back)..).unwrap_or("");
+        let token =
+            ["-Infinity", "Infinity", "NaN"].into_iter().find(|t| near(2).starts_with(t) || near(1).starts_with(t));
+        let msg = match token {
+            Some(t) => format!(
+                "{what}: {t} is not a JSON number (line {}, column {}): every number must be finite",
+                e.line(),
+                e.column()
+            ),
+            None => format!("{what}: invalid JSON: {e}"),
+        };
+        PyValueError::new_err(msg)
+    })
 }
 
 /// A batch of driveline environments of one task, stepped in one call.
