@@ -134,6 +134,9 @@ class DrivelineVectorEnv(VectorEnv):
     ``info_fields`` (names from ``info_names``; default all) are the fields of a step's info
     dict; on a ``grpc://`` backend the server sends only those columns (``()``: none, which
     saves over half of a TipIn step's response).
+
+    ``pickle`` and ``copy.deepcopy`` make a new batch (on the same server, for ``grpc://``)
+    restored from this one's snapshot: the copy continues bit-exactly and on its own.
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -253,6 +256,8 @@ class DrivelineEnv(gym.Env):
     ``RuntimeError`` until ``reset()`` is called.
 
     ``info_fields`` (names from ``info_names``; default all) are the fields of a step's info dict.
+    ``pickle`` and ``copy.deepcopy`` copy the instance into a new batch that continues bit-exactly
+    on its own (see ``DrivelineVectorEnv``).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 100}
