@@ -448,3 +448,19 @@ def test_single_step_path_validates_like_the_batch() -> None:
         ra, rb = a.step(np.array([u], np.float32)), b.step(float(np.float32(u)))
         np.testing.assert_array_equal(ra[0], rb[0])
         assert ra[1:] == rb[1:]
+
+
+def test_time_aware_observation_with_max_episode_steps() -> None:
+    """The README's recipe for wrappers that need ``max_episode_steps``: with it set to the
+    episode's steps, ``TimeLimit`` truncates on the env's own last step, and the time is the
+    observation's last entry."""
+    from gymnasium.wrappers import TimeAwareObservation
+
+    env = TimeAwareObservation(gym.make("driveline_env/TipIn-v0", episode_seconds=0.05, max_episode_steps=5))
+    obs, _ = env.reset(seed=0)
+    assert obs[-1] == 0.0
+    for k in range(1, 6):
+        obs, _, terminated, truncated, _ = env.step(np.zeros(1, dtype=np.float32))
+        assert obs[-1] == k and not terminated and truncated == (k == 5)
+    with pytest.raises(RuntimeError):
+        env.unwrapped.step(np.zeros(1, dtype=np.float32))  # the env's own episode ended too
