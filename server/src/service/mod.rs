@@ -7,6 +7,7 @@
 //! saves two thread wake-ups per step.
 
 mod convert;
+mod linger;
 mod registry;
 mod server;
 mod status;

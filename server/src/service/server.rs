@@ -118,12 +118,12 @@ pub async fn serve_on(
     let svc = tonic::service::interceptor::InterceptedService::new(svc, BearerAuth::new(opts.auth_token.clone()));
 
     // Disable Nagle on every accepted connection: small lock-step messages must not wait for
-    // the peer's delayed ACK (40 ms on Linux).
+    // the peer's delayed ACK (40 ms on Linux). Closed, a connection lingers (see `linger`).
     let incoming = TcpListenerStream::new(listener).map(|conn| {
-        if let Ok(c) = &conn {
+        conn.map(|c| {
             let _ = c.set_nodelay(true);
-        }
-        conn
+            super::linger::Lingering::new(c)
+        })
     });
     let mut builder = tonic::transport::Server::builder()
         // Large action tensors in one frame, as the crate's client takes large responses
