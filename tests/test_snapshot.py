@@ -210,9 +210,9 @@ def test_batch_copies_keep_threads_and_refuse_what_does_not_fit(server: str) -> 
     remote.reset()
     before = batch_ids(server)
     twin = pickle.loads(pickle.dumps(remote))
-    assert twin.__reduce__()[1][:4] == (server, "TipIn-v0", 2, {"lag_tau": 0.02})
+    assert twin.__reduce__()[1][0] == (server, "TipIn-v0", 2, {"lag_tau": 0.02})
     with pytest.raises(ValueError, match="instances"):
-        _restored(server, "TipIn-v0", 3, {"lag_tau": 0.02}, True, False, 30.0, None, remote.get_state())
+        _restored((server, "TipIn-v0", 3, {"lag_tau": 0.02}), {}, remote.get_state())
     assert batch_ids(server) - before == {twin.batch_id}  # the refused one is freed
     twin.close()
     remote.close()

@@ -177,7 +177,7 @@ impl PyBatchEnv {
         seeds: Option<PyReadonlyArray1<'py, u64>>,
         mask: Option<PyReadonlyArray1<'py, bool>>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let (py, mut this) = (slf.py(), slf.try_borrow_mut().map_err(busy)?);
+        let (py, mut this) = (slf.py(), Self::get_mut(slf)?);
         let this = &mut *this;
         let (n, d) = (this.inner.num_envs(), this.inner.obs_dim());
         let seeds = seeds.as_ref().map(|s| s.as_slice()).transpose()?;
@@ -193,7 +193,7 @@ impl PyBatchEnv {
     /// (final_obs, final_mask) in same-step autoreset mode on a step in which an instance ended,
     /// else None; as the gRPC backend, whose responses carry them only then).
     fn step<'py>(slf: &Bound<'py, Self>, actions: PyReadonlyArray1<'py, f32>) -> PyResult<StepResult<'py>> {
-        let (py, mut this) = (slf.py(), slf.try_borrow_mut().map_err(busy)?);
+        let (py, mut this) = (slf.py(), Self::get_mut(slf)?);
         let this = &mut *this;
         let (n, d) = (this.inner.num_envs(), this.inner.obs_dim());
         let actions = actions.as_slice()?;
@@ -231,7 +231,7 @@ impl PyBatchEnv {
     /// terminated, truncated, info as a list): the single-environment path, without the
     /// batch arrays' allocations.
     fn step1<'py>(slf: &Bound<'py, Self>, action: f32) -> PyResult<Step1Result<'py>> {
-        let (py, mut this) = (slf.py(), slf.try_borrow_mut().map_err(busy)?);
+        let (py, mut this) = (slf.py(), Self::get_mut(slf)?);
         let this = &mut *this;
         if this.inner.num_envs() != 1 {
             return Err(PyValueError::new_err(format!(
@@ -273,7 +273,7 @@ impl PyBatchEnv {
     /// Restores a `get_state` snapshot bit-exactly; a snapshot of another configuration or a
     /// corrupt one raises ValueError and leaves the batch unchanged.
     fn set_state(slf: &Bound<'_, Self>, state: &[u8]) -> PyResult<()> {
-        let (py, mut this) = (slf.py(), slf.try_borrow_mut().map_err(busy)?);
+        let (py, mut this) = (slf.py(), Self::get_mut(slf)?);
         let env = &mut this.inner;
         py.detach(|| env.restore(state)).map_err(env_err)
     }
@@ -330,9 +330,14 @@ impl PyBatchEnv {
 }
 
 impl PyBatchEnv {
-    /// The batch to read, or [`busy`]'s error while another thread's call has it.
+    /// The batch to read, or [`busy`]'s error while another thread's call changes it.
     fn get<'py>(slf: &Bound<'py, Self>) -> PyResult<PyRef<'py, Self>> {
         slf.try_borrow().map_err(busy)
+    }
+
+    /// The batch to change, or [`busy`]'s error while another thread's call has it.
+    fn get_mut<'py>(slf: &Bound<'py, Self>) -> PyResult<PyRefMut<'py, Self>> {
+        slf.try_borrow_mut().map_err(busy)
     }
 }
 

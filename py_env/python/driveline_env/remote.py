@@ -324,7 +324,8 @@ class RemoteBatch:
         (``None``: all of them); a learner that reads none saves over half of each response."""
         info_fields = info_selection(info_fields)  # its types, before a batch exists
         # What `__reduce__` reconnects with (the token is read again from the environment).
-        self._args = (address, task, int(num_envs), dict(options), stream, tls, timeout, info_fields)
+        self._args = (address, task, int(num_envs), dict(options))
+        self._kwargs = {"stream": stream, "tls": tls, "timeout": timeout, "info_fields": info_fields}
         self.address = address
         self.timeout = timeout
         self._pid = os.getpid()
@@ -462,7 +463,7 @@ class RemoteBatch:
         """Pickling and ``copy.deepcopy``: a new batch on the same server (connected again where
         it is unpickled), restored from this one's snapshot, so it continues bit-exactly and on its
         own, as an in-process batch's copy does."""
-        return _restored, (*self._args, self.get_state())
+        return _restored, (self._args, self._kwargs, self.get_state())
 
     def plant_state(self) -> np.ndarray:
         raise RuntimeError("plant_state is not served over gRPC: create the env with observe='full'")
@@ -489,21 +490,9 @@ class RemoteBatch:
             pass
 
 
-def _restored(
-    address: str,
-    task: str,
-    num_envs: int,
-    options: dict[str, Any],
-    stream: bool,
-    tls: bool,
-    timeout: float,
-    info_fields: list[str] | None,
-    state: bytes,
-) -> RemoteBatch:
+def _restored(args: tuple, kwargs: dict[str, Any], state: bytes) -> RemoteBatch:
     """The batch `RemoteBatch.__reduce__` describes (freed again if the snapshot does not fit)."""
-    batch = RemoteBatch(
-        address, task, num_envs, options, stream=stream, tls=tls, timeout=timeout, info_fields=info_fields
-    )
+    batch = RemoteBatch(*args, **kwargs)
     try:
         batch.set_state(state)
     except BaseException:

@@ -81,10 +81,7 @@ impl AsyncWrite for Lingering {
                 Poll::Pending => break,
             }
         }
-        match this.deadline.as_mut().map(|d| d.as_mut().poll(cx)) {
-            Some(Poll::Ready(())) => Poll::Ready(Ok(())),
-            _ => Poll::Pending,
-        }
+        this.deadline.as_mut().map_or(Poll::Pending, |d| d.as_mut().poll(cx).map(Ok))
     }
 }
 
