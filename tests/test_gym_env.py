@@ -15,6 +15,8 @@ import driveline_env
 from driveline_env import DrivelineEnv, DrivelineVectorEnv
 
 IDS = driveline_env.TASK_IDS
+#: Gymnasium's own warning for an id with a newer version (SpeedTracking-v0): expected, not ours.
+OUT_OF_DATE = r".*is out of date.*"
 
 
 def pass_through(env, obs: np.ndarray) -> np.ndarray:
@@ -37,9 +39,17 @@ def test_registered_ids_and_spaces() -> None:
     assert set(IDS) == {
         "driveline_env/TipIn-v0",
         "driveline_env/TipInRobust-v0",
+        "driveline_env/SpeedTracking-v1",
+        "driveline_env/SpeedTrackingRobust-v1",
         "driveline_env/SpeedTracking-v0",
         "driveline_env/SpeedTrackingRobust-v0",
     }
+    # As Gymnasium versions an env: the old version stays and says that a newer one exists.
+    with pytest.warns(DeprecationWarning, match="upgrading to version `v1`"):
+        gym.make("driveline_env/SpeedTracking-v0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym.make("driveline_env/SpeedTracking-v1")
     env = gym.make("driveline_env/TipIn-v0")
     assert env.unwrapped.observation_names == [
         "engine_speed",
@@ -417,6 +427,7 @@ def test_options_change_the_dynamics() -> None:
 def test_default_wrappers_raise_no_warnings(env_id: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        warnings.filterwarnings("ignore", OUT_OF_DATE, DeprecationWarning)
         env = gym.make(env_id)
         env.reset(seed=0)
         for _ in range(3):

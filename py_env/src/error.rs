@@ -15,7 +15,8 @@ pub fn env_err(e: EnvError) -> PyErr {
         | EnvError::NonFiniteAction { .. }
         | EnvError::NumEnvs(_)
         | EnvError::Threads(_)
-        | EnvError::Snapshot(_) => PyValueError::new_err(e.to_string()),
+        | EnvError::Snapshot(_)
+        | EnvError::Fork(_) => PyValueError::new_err(e.to_string()),
     }
 }
 

@@ -278,6 +278,41 @@ impl PyBatchEnv {
         py.detach(|| env.restore(state)).map_err(env_err)
     }
 
+    /// Copies instance `sources[k]` of `source` (this batch if None) into instance `into[k]` of
+    /// this batch, bit-exactly and in memory (`sources` may hold one index for every target); the
+    /// source must be a batch of the same task and resolved configuration. Returns every
+    /// instance's observation, shape (num_envs, obs_dim). An error changes nothing.
+    #[pyo3(signature = (sources, into, source=None))]
+    fn fork<'py>(
+        slf: &Bound<'py, Self>,
+        sources: PyReadonlyArray1<'py, u64>,
+        into: PyReadonlyArray1<'py, u64>,
+        source: Option<&Bound<'py, Self>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let py = slf.py();
+        let index = |a: &[u64]| a.iter().map(|&i| usize::try_from(i).unwrap_or(usize::MAX)).collect::<Vec<_>>();
+        let (sources, into) = (index(sources.as_slice()?), index(into.as_slice()?));
+        // A source batch other than this one is read under its own borrow, before this one is
+        // borrowed to be written.
+        let images = match source.filter(|s| !s.is(slf)) {
+            Some(src) => {
+                let src = Self::get(src)?;
+                let env = &src.inner;
+                Some(py.detach(|| env.images(&sources)).map_err(env_err)?)
+            }
+            None => None,
+        };
+        let mut this = Self::get_mut(slf)?;
+        let env = &mut this.inner;
+        py.detach(|| match &images {
+            Some(images) => env.apply(images, &into),
+            None => env.fork(None, &sources, &into),
+        })
+        .map_err(env_err)?;
+        let (n, d) = (env.num_envs(), env.obs_dim());
+        to_2d(py, env.observations().to_vec(), n, d)
+    }
+
     #[getter]
     fn num_envs(slf: &Bound<'_, Self>) -> PyResult<usize> {
         Ok(Self::get(slf)?.inner.num_envs())

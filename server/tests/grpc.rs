@@ -420,7 +420,8 @@ async fn spec_simulate_health_and_reflection_answer() {
         .spec
         .unwrap();
     assert_eq!(spec.observation.unwrap().channels.len(), 10);
-    assert_eq!(spec.tasks.len(), 4);
+    assert_eq!(spec.tasks.len(), driveline::tasks::TASK_NAMES.len());
+    assert_eq!(spec.driver.map(|d| (d.gain, d.pedal.is_none())), Some((100.0, true)));
     assert_eq!(spec.episode_steps, 3000);
     let sim = c
         .simulate(pb::SimulateRequest {
@@ -753,4 +754,64 @@ async fn tls_serves_tls_clients_only() {
         Ok(mut c) => c.get_spec(pb::GetSpecRequest { task: "TipIn-v0".into(), config: None }).await.is_err(),
     };
     assert!(refused, "nor the crate's own plaintext connection");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fork_copies_instances_within_and_between_batches() {
+    let addr = start(ServeOptions::default()).await;
+    let mut c = client(&addr).await;
+    let (task, n) = ("TipInRobust-v0", 4);
+    let create = |seed| pb::CreateBatchRequest { task: task.into(), num_envs: n, seed: Some(seed), config: None };
+    let src = c.create_batch(create(1)).await.unwrap().into_inner().batch_id;
+    let dst = c.create_batch(create(2)).await.unwrap().into_inner().batch_id;
+    let fork = |id: &str, from: &str, sources: Vec<u32>, into: Vec<u32>| pb::ForkRequest {
+        batch_id: id.into(),
+        source_batch_id: from.into(),
+        sources,
+        into,
+    };
+    // Before a reset: FAILED_PRECONDITION; an unknown batch: NOT_FOUND.
+    let e = c.fork(fork(&dst, &src, vec![0], vec![])).await.unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition, "{}", e.message());
+    assert_eq!(c.fork(fork(&dst, "b-nope", vec![0], vec![])).await.unwrap_err().code(), Code::NotFound);
+    for id in [&src, &dst] {
+        c.reset(pb::ResetRequest { batch_id: id.clone(), ..Default::default() }).await.unwrap();
+    }
+    let step = |id: &str, k: usize| pb::StepRequest {
+        batch_id: id.into(),
+        actions: Some(pb::Tensor {
+            shape: vec![n, 1],
+            data: (0..n as usize).map(|i| action(k, i)).collect(),
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    for k in 0..7 {
+        c.step(step(&src, k)).await.unwrap();
+    }
+    // Instance 2 of the source into every instance of the target (empty `into`).
+    let obs = c.fork(fork(&dst, &src, vec![2], vec![])).await.unwrap().into_inner().observations.unwrap();
+    let obs = f32_values(obs).unwrap();
+    let d = obs.len() / n as usize;
+    assert!(obs.chunks(d).all(|row| row == &obs[..d]));
+    // Out of range: INVALID_ARGUMENT with the index; the target unchanged.
+    let e = c.fork(fork(&dst, &src, vec![9], vec![0])).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().contains("source index 9"), "{}", e.message());
+    // The forked instances continue as their source: same actions, same rewards.
+    for k in 7..30 {
+        let a = action(k, 2);
+        let rs = c.step(step(&src, k)).await.unwrap().into_inner();
+        let req = pb::StepRequest {
+            batch_id: dst.clone(),
+            actions: Some(pb::Tensor { shape: vec![n, 1], data: vec![a; n as usize], ..Default::default() }),
+            ..Default::default()
+        };
+        let rd = c.step(req).await.unwrap().into_inner();
+        assert!(rd.rewards.iter().all(|&r| r == rs.rewards[2]), "step {k}: {:?} vs {}", rd.rewards, rs.rewards[2]);
+    }
+    // Within one batch (empty source id): instance 0 into 3.
+    let obs =
+        f32_values(c.fork(fork(&src, "", vec![0], vec![3])).await.unwrap().into_inner().observations.unwrap()).unwrap();
+    assert_eq!(&obs[3 * d..4 * d], &obs[..d]);
 }

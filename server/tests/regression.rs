@@ -4,7 +4,8 @@
 //! The optimised paths reorder floating-point work, so they agree to rounding, far inside the
 //! core's accuracy bound (1e-3 of peak): observations within 1e-5 relative (they are f32), rewards
 //! within 1e-7 relative. `DRIVELINE_WRITE_GOLDEN=1 cargo test --test regression` rewrites the
-//! record (only when the physics or the task definition changes on purpose).
+//! record (only when the physics or the task definition changes on purpose; keep the entries of
+//! the runs that did not change, so that they stay the pre-optimisation record).
 
 use driveline::batch::{BatchEnv, StepBuffers, torque_to_action};
 use serde_json::{Value, json};
@@ -21,6 +22,8 @@ fn runs() -> Vec<(&'static str, Value)> {
         ("TipInRobust-v0", json!({"compensator": true})),
         ("SpeedTracking-v0", json!({})),
         ("SpeedTrackingRobust-v0", json!({})),
+        ("SpeedTracking-v1", json!({})),
+        ("SpeedTrackingRobust-v1", json!({"compensator": true})),
     ]
 }
 

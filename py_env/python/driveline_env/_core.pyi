@@ -99,6 +99,16 @@ class BatchEnv:
 
         :raises ValueError: a snapshot of another task, configuration or size; a corrupt one.
         """
+    def fork(
+        self, sources: npt.NDArray[np.uint64], into: npt.NDArray[np.uint64], source: BatchEnv | None = None
+    ) -> npt.NDArray[np.float32]:
+        """Copies instance ``sources[k]`` of ``source`` (this batch if None) into instance
+        ``into[k]`` (one source: into every target), bit-exactly and in memory; returns every
+        instance's observation, shape (num_envs, obs_dim).
+
+        :raises ValueError: an index out of range, a source of another task or configuration.
+        :raises RuntimeError: a batch not reset yet.
+        """
     def plant_state(self) -> npt.NDArray[np.float64]:
         """True plant state, shape (num_envs, 7)."""
     def __reduce__(self) -> tuple[Any, tuple[str, int, str, int | None, bytes]]:

@@ -114,6 +114,17 @@ def _seeds(seed: int | list[int] | None, num_envs: int) -> np.ndarray | None:
     return np.asarray(seeds, dtype=np.uint64)
 
 
+def _indices(name: str, value: Any) -> np.ndarray:
+    """Instance indices (an int or a 1-D sequence of ints >= 0) as uint64; their range is the
+    engine's to check."""
+    a = np.atleast_1d(np.asarray(value))
+    if a.ndim != 1 or (a.size and not np.issubdtype(a.dtype, np.integer)):
+        raise TypeError(f"{name} must be an int or a 1-D sequence of ints, got {value!r}")
+    if a.size and a.min() < 0:
+        raise ValueError(f"{name} must be instance indices >= 0, got {int(a.min())}")
+    return np.ascontiguousarray(a, dtype=np.uint64)
+
+
 def _snapshot_bytes(state: Any) -> bytes:
     if not isinstance(state, (bytes, bytearray, memoryview)):
         raise TypeError(f"state must be the bytes get_state() returned, got {type(state).__name__}")
@@ -238,6 +249,36 @@ class DrivelineVectorEnv(VectorEnv):
         """Restores a ``get_state`` snapshot. One of another task, configuration or size, or a
         corrupt one, raises ``ValueError`` and leaves the env unchanged."""
         self._batch.set_state(_snapshot_bytes(state))
+
+    def fork(self, index: Any, into: Any = None, *, source: DrivelineVectorEnv | None = None) -> np.ndarray:
+        """Copies the complete state of instance ``index`` of ``source`` (this env if None) into the
+        instances ``into`` of this env (all if None), in memory; returns every instance's
+        observation, as ``reset`` does.
+
+        A copy continues bit-exactly as its source would under the same actions: the plant, the
+        actuator's lag and delay line, the compensator's memory, the scenario and its future, the
+        episode clock and the RNG (so the sensor noise ahead, and the next episodes) are the
+        source's. That makes the env its own exact model for a sampling planner: fork an instance
+        into many lanes, roll out one action sequence per lane, keep the best
+        (``driveline_agents.bound``). ``index`` is an int, or one index per target; all sources are
+        read before any target is written. ``source`` must be an env of the same task and resolved
+        configuration on the same backend (in-process, or the same server). An index out of range,
+        another configuration, or an env not reset yet raise ``ValueError`` / ``RuntimeError``
+        and change nothing.
+        """
+        targets = _indices("into", np.arange(self.num_envs) if into is None else into)
+        sources = _indices("index", index)
+        if targets.size == 0 or sources.size == 0:
+            raise ValueError("index and into must name at least one instance each")
+        if source is None or source is self:
+            other = None
+        elif not isinstance(source, DrivelineVectorEnv):
+            raise TypeError(f"source must be a DrivelineVectorEnv, got {type(source).__name__}")
+        else:
+            other = source._batch
+            if type(other) is not type(self._batch):
+                raise ValueError("source must be on the same backend as this env (both in-process, or one server)")
+        return self._batch.fork(sources, targets, other)
 
     def plant_state(self) -> np.ndarray:
         """True plant state (num_envs, 7): three twists [rad], four speeds [rad/s]."""

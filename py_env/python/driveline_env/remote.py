@@ -186,6 +186,14 @@ def _space(s: pb.SpaceSpec) -> dict[str, Any]:
     }
 
 
+def _driver(spec: pb.EnvSpec) -> dict[str, Any] | None:
+    if not spec.HasField("driver"):
+        return None
+    d = spec.driver
+    pedal = {"zeta": d.pedal.zeta, "omega_n": d.pedal.omega_n} if d.HasField("pedal") else None
+    return {"gain": d.gain, "pedal": pedal, "preview": d.preview}
+
+
 def spec_dict(spec: pb.EnvSpec) -> dict[str, Any]:
     """An ``EnvSpec`` in the form of the in-process ``BatchEnv.spec`` JSON."""
     action = _space(spec.action)
@@ -197,6 +205,7 @@ def spec_dict(spec: pb.EnvSpec) -> dict[str, Any]:
         "action": action,
         "info_fields": list(spec.info_fields),
         "info_docs": list(spec.info_docs),
+        "driver": _driver(spec),
         "episode_steps": spec.episode_steps,
         "control_period": spec.control_period,
         "config": config_dict(spec.config),
@@ -395,6 +404,18 @@ class RemoteBatch:
         if mask is not None:
             req.reset_mask.extend(bool(m) for m in mask)
         return _array(self._call(self._stub.Reset, req).observations, np.float32)
+
+    def fork(self, sources: np.ndarray, into: np.ndarray, source: RemoteBatch | None = None) -> np.ndarray:
+        """``Fork``: the in-process ``fork`` on the server (``source``: a batch on the same one)."""
+        if source is not None and source is not self and source.address != self.address:
+            raise ValueError(f"the source batch is on another server ({source.address}, this one {self.address})")
+        req = pb.ForkRequest(batch_id=self.batch_id, sources=[int(i) for i in sources], into=[int(j) for j in into])
+        if source is not None and source is not self:
+            req.source_batch_id = source.batch_id
+        if len(into) == 0:
+            raise ValueError("into must name at least one instance (an empty list means all of them on the wire)")
+        with self._lock:
+            return _array(self._call(self._stub.Fork, req).observations, np.float32)
 
     def step1(self, action: float) -> tuple:
         """``step`` for a batch of one, in the in-process ``step1`` form."""

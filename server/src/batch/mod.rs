@@ -33,8 +33,9 @@ use crate::rigid::{RigidDriveline, RigidStep};
 use crate::rng::Rng;
 use crate::steady::steady_state;
 use crate::tasks::{
-    AutoresetMode, Channel, ConfigError, Family, INFO_FIELDS, PedalLanes, PedalSampler, PedalState, PedalTransition,
-    Scenario, SpeedProfile, TORQUE_LIMITS, TaskConfig, TipInScenario, channels,
+    AutoresetMode, Channel, ConfigError, DRIVER_V0, Family, INFO_FIELDS, PedalFilter, PedalFilterState, PedalLanes,
+    PedalSampler, PedalState, PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS, TaskConfig, TipInScenario,
+    channels,
 };
 
 /// Instances per structure-of-arrays block.
@@ -72,6 +73,8 @@ pub enum EnvError {
     NeedsReset(usize),
     #[error("cannot restore this snapshot: {0}")]
     Snapshot(String),
+    #[error("cannot fork: {0}")]
+    Fork(String),
 }
 
 /// Caller-provided output buffers of one step (row-major, `N` rows).
@@ -160,6 +163,8 @@ struct Instance {
     comp: CompensatorState,
     /// The TipIn pedal filter's state at `t` (the next period's sampler resumes from it).
     pedal_state: PedalState,
+    /// SpeedTracking-v1: the driver's pedal at `t` (its output is the demand observed now).
+    driver: PedalFilterState,
 }
 
 /// Read-only context shared by every worker.
@@ -196,6 +201,8 @@ struct Substeps {
     decay: f64,
     /// The nominal rigid reference's step over one substep.
     rigid: RigidStep,
+    /// The SpeedTracking driver's pedal over one control period (v1; `None`: no pedal).
+    driver_pedal: Option<PedalFilter>,
 }
 
 impl Substeps {
@@ -215,6 +222,7 @@ impl Substeps {
             decay_half: factor(0.5 * h),
             decay: factor(h),
             rigid: rigid.step(h),
+            driver_pedal: cfg.task.driver().and_then(|d| d.pedal).map(|p| PedalFilter::new(p, period)),
         }
     }
 }
@@ -290,7 +298,7 @@ impl BatchEnv {
             // (faster, a feedback controller on top of the compensated plant goes unstable).
             let wb = if cfg.lag_tau > 0.0 { cfg.omega_b.min(1.0 / cfg.lag_tau) } else { cfg.omega_b };
             let c = CompensatorConfig::new(wb, TORQUE_LIMITS).map_err(ConfigError::from)?;
-            Some(Arc::new(Compensator::new(cfg.params, c, h).map_err(ConfigError::from)?))
+            Some(Arc::new(Compensator::new(compensator_model(&cfg), c, h).map_err(ConfigError::from)?))
         } else {
             None
         };
@@ -313,6 +321,7 @@ impl BatchEnv {
             head: 0,
             comp: CompensatorState { model: State::zeros(), twin: State::zeros(), side: crate::spring::Region::Inner },
             pedal_state: PedalState::default(),
+            driver: PedalFilterState::default(),
         };
         let inst = (0..n).map(|i| Instance { rng: Rng::new(base.wrapping_add(i as u64)), ..blank.clone() }).collect();
         // A shared pool's helpers do not poll between steps (`Warm`): one batch must not hold
@@ -941,6 +950,7 @@ fn reset_instance(ctx: &Ctx<'_>, inst: &mut Instance, x: &mut State, seed: Optio
         inst.pedal = PedalTransition::new(s, 0.5 * ctx.sub.h);
     }
     inst.pedal_state = PedalState::default();
+    inst.driver = PedalFilterState::default();
     *x = steady_state(&model, t0).unwrap_or_else(|_| State::zeros());
     inst.w_rigid = x[idx::WHEEL_SPEED];
     inst.t = 0.0;
@@ -1138,6 +1148,20 @@ fn compensated<T: Real>(c: &Compensator, sub: &Substeps, lag: f64, demand: T, te
     let te = ask + (*te_now - ask) * k(sub.decay_half);
     *te_now = ask + (*te_now - ask) * k(sub.decay);
     te
+}
+
+/// The plant the compensator inverts: the nominal parameters, but for a randomised backlash gap
+/// the smallest the plant may have. Its inverse runs open loop: sized for a wider gap than the
+/// plant's, the crossing pulse drives the lash into contact at speed and the plant bounces back
+/// across the gap (with half the nominal gap, 24 of 256 TipIn tip-ins scored worse than 1.5× the
+/// same episode without the compensator); sized for the narrowest, it never overshoots, and a
+/// wider gap finishes its crossing under about the command itself, as without the compensator.
+fn compensator_model(cfg: &TaskConfig) -> crate::params::DrivelineParams {
+    let mut p = cfg.params;
+    if let Some(&(_, low, _)) = cfg.randomize.iter().find(|r| r.0 == "alpha_bl") {
+        p.alpha_bl *= low;
+    }
+    p
 }
 
 /// Whether this batch's periods run [`W`] instances at a time ([`step_lanes`]): TipIn tasks of
@@ -1394,7 +1418,18 @@ fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64,
             vals[5] = p.value(t);
             vals[6] = p.value(t + 0.5);
             vals[7] = p.value(t + 1.0);
-            vals[8] = clip_torque(p.driver_torque(&ctx.nominal_rigid, t, vals[2]));
+            // The driver reads the measured speed; through the pedal (v1) its command reaches
+            // the demand one period later, and the demand observed now is the pedal's output.
+            let driver = cfg.task.driver().unwrap_or(&DRIVER_V0);
+            let command = clip_torque(driver.command(p, &ctx.nominal_rigid, t, vals[2]));
+            vals[8] = match &ctx.sub.driver_pedal {
+                Some(pedal) => {
+                    let now = inst.driver.y;
+                    inst.driver = pedal.advance(inst.driver, command);
+                    clip_torque(now)
+                }
+                None => command,
+            };
             vals[9] = inst.prev_cmd;
             vals[10..10 + NX].copy_from_slice(&x.data.0[0]);
         }
@@ -1405,7 +1440,10 @@ fn observe(ctx: &Ctx<'_>, inst: &mut Instance, x: &State, accel: f64, jerk: f64,
 }
 
 mod crew;
+mod fork;
 pub mod snapshot;
+
+pub use self::fork::{Image, Images};
 
 #[cfg(test)]
 mod tests;

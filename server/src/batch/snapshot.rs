@@ -22,10 +22,12 @@ use crate::params::{DrivelineParams, PARAM_SPECS};
 use crate::rigid::RigidDriveline;
 use crate::rng::Rng;
 use crate::spring::Region;
-use crate::tasks::{PedalState, PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS, TipInScenario};
+use crate::tasks::{
+    PedalFilterState, PedalState, PedalTransition, Scenario, SpeedProfile, TORQUE_LIMITS, TipInScenario,
+};
 
 const MAGIC: &[u8; 8] = b"DRVLSNAP";
-const VERSION: u32 = 2;
+const VERSION: u32 = 3;
 
 /// The configuration a snapshot belongs to: task name and resolved options, as canonical JSON.
 fn fingerprint(env: &BatchEnv) -> String {
@@ -275,6 +277,8 @@ fn write_instance(w: &mut Writer, inst: &Instance) {
     w.f64(p.y);
     w.f64(p.dy);
     w.u8(u8::from(p.moving));
+    w.f64(inst.driver.y);
+    w.f64(inst.driver.dy);
 }
 
 fn read_instance(r: &mut Reader<'_>, env: &BatchEnv, old: &Instance, started: bool) -> Result<Instance, EnvError> {
@@ -356,7 +360,13 @@ fn read_instance(r: &mut Reader<'_>, env: &BatchEnv, old: &Instance, started: bo
     if pedal_state.y.abs() > 2.0 || (!pedal_state.moving && (pedal_state.y, pedal_state.dy) != (0.0, 0.0)) {
         return Err(invalid(format!("pedal state {pedal_state:?} is no step response's")));
     }
+    let driver = PedalFilterState { y: r.f64("driver pedal")?, dy: r.f64("driver pedal rate")? };
+    // The pedal passes commands inside the torque range and does not overshoot (ζ ≥ 1).
+    if !in_torque_range(driver.y) {
+        return Err(invalid(format!("driver pedal {} N*m outside the engine's range", driver.y)));
+    }
     Ok(Instance {
+        driver,
         pedal_state,
         rng,
         model,

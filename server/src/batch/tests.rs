@@ -218,7 +218,7 @@ fn tip_in_starts_in_equilibrium_and_reference_matches_rigid() {
 /// see them (the README's table). Asserts the defaults keep both terms comparable.
 #[test]
 fn pass_through_terms_are_balanced() {
-    for task in ["TipIn-v0", "SpeedTracking-v0"] {
+    for task in ["TipIn-v0", "SpeedTracking-v1", "SpeedTracking-v0"] {
         let n = 256;
         let mut env = BatchEnv::new(task, n, Some(0), &Value::Null, Some(2)).unwrap();
         let steps = env.config().episode_steps();
@@ -242,6 +242,79 @@ fn pass_through_terms_are_balanced() {
         let ratio = per_episode[0] / per_episode[1];
         assert!((0.3..3.0).contains(&ratio), "{task}: track/jerk = {ratio}");
     }
+}
+
+/// The largest |acceleration| of each of `n` pass-through episodes of `task` (seeds `seed + i`).
+fn pass_through_peak_accel(task: &str, n: usize, seed: u64, opts: Value) -> Vec<f64> {
+    let mut env = BatchEnv::new(task, n, Some(seed), &opts, Some(2)).unwrap();
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let accel = crate::tasks::info_index("accel").unwrap();
+    let mut peak = vec![0.0f64; n];
+    for _ in 0..env.config().episode_steps() {
+        let a = pass_through_actions(&env, &b.obs);
+        b.step(&mut env, &a).unwrap();
+        for (p, row) in peak.iter_mut().zip(b.info.chunks(INFO_LEN)) {
+            *p = p.max(row[accel].abs());
+        }
+        assert!(b.terminated.iter().all(|t| !t), "{task}: a pass-through episode diverged");
+    }
+    peak
+}
+
+/// Each of `n` pass-through episodes' reward (seeds `seed + i`).
+fn pass_through_rewards(task: &str, n: usize, seed: u64, opts: Value) -> Vec<f64> {
+    let mut env = BatchEnv::new(task, n, Some(seed), &opts, Some(2)).unwrap();
+    let mut b = Bufs::for_env(&env);
+    env.reset(None, None, &mut b.obs).unwrap();
+    let mut sums = vec![0.0; n];
+    for _ in 0..env.config().episode_steps() {
+        let a = pass_through_actions(&env, &b.obs);
+        b.step(&mut env, &a).unwrap();
+        sums.iter_mut().zip(&b.reward).for_each(|(s, r)| *s += r);
+    }
+    sums
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+#[test]
+fn the_compensator_never_makes_a_robust_pass_through_episode_much_worse() {
+    // The compensator inverts the nominal plant open loop; on the robust family it must not turn
+    // an episode into one worse than 1.5× the same episode without it, nor the median worse
+    // (held-out seeds: the benchmark uses 0..).
+    for (task, seed) in [("TipInRobust-v0", 50_000), ("SpeedTrackingRobust-v1", 50_000)] {
+        let off = pass_through_rewards(task, 256, seed, json!({}));
+        let on = pass_through_rewards(task, 256, seed, json!({"compensator": true}));
+        let worse: Vec<(usize, f64, f64)> = off
+            .iter()
+            .zip(&on)
+            .enumerate()
+            .filter(|(_, (a, b))| **b < 1.5 * **a)
+            .map(|(i, (a, b))| (i, *a, *b))
+            .collect();
+        assert!(worse.is_empty(), "{task}: episodes (index, off, on) worse than 1.5× off: {worse:?}");
+        assert!(median(&on) >= median(&off), "{task}: median {} with, {} without", median(&on), median(&off));
+    }
+}
+
+#[test]
+fn the_v1_driver_is_stable_over_the_robust_family() {
+    // The v0 driver locks into a lash/shuffle limit cycle of 2–3 g for part of the robust family;
+    // v1's driver (pedal dynamics, a gain chosen for margins over the family) must not, with or
+    // without the compensator.
+    for comp in [false, true] {
+        let peak = pass_through_peak_accel("SpeedTrackingRobust-v1", 256, 10_000, json!({"compensator": comp}));
+        let worst = peak.iter().copied().fold(0.0, f64::max);
+        assert!(worst <= 8.0, "compensator={comp}: an episode reached |accel| = {worst:.2} m/s²");
+    }
+    // The v0 driver on the same plants, for contrast (so the test can tell the drivers apart).
+    let peak = pass_through_peak_accel("SpeedTrackingRobust-v0", 256, 10_000, json!({}));
+    assert!(peak.iter().filter(|&&a| a > 8.0).count() >= 20, "v0's driver should shake the low-Jeq plants");
 }
 
 #[test]
@@ -489,8 +562,9 @@ fn a_bad_snapshot_is_an_error_and_changes_nothing() {
     longer.splice(good.len() - 8..good.len() - 8, [0u8; 3]);
     snapshot::reseal(&mut longer);
     assert!(snapshot_error(env.restore(&longer)).contains("after the last instance"));
-    // The last instance's pedal filter state closes the record: y, dy (f64), moving (u8).
-    let pedal = good.len() - 8 - 17;
+    // The last instance's TipIn pedal filter state, y, dy (f64), moving (u8), is followed by the
+    // SpeedTracking driver's pedal, y, dy (f64), which closes the record.
+    let pedal = good.len() - 8 - 16 - 17;
     let pedal_state = |y: f64, dy: f64, moving: u8| {
         let mut s = good.clone();
         s[pedal..pedal + 8].copy_from_slice(&y.to_bits().to_le_bytes());
@@ -505,6 +579,16 @@ fn a_bad_snapshot_is_an_error_and_changes_nothing() {
     assert!(snapshot_error(env.restore(&pedal_state(0.5, f64::INFINITY, 1))).contains("pedal rate is inf"));
     assert!(snapshot_error(env.restore(&pedal_state(0.25, 0.0, 0))).contains("no step response"));
     assert!(snapshot_error(env.restore(&pedal_state(0.0, 0.0, 2))).contains("pedal moving: flag 2"));
+    let driver = |y: f64, dy: f64| {
+        let mut s = good.clone();
+        let at = good.len() - 8 - 16;
+        s[at..at + 8].copy_from_slice(&y.to_bits().to_le_bytes());
+        s[at + 8..at + 16].copy_from_slice(&dy.to_bits().to_le_bytes());
+        snapshot::reseal(&mut s);
+        s
+    };
+    assert!(snapshot_error(env.restore(&driver(500.0, 0.0))).contains("driver pedal 500"));
+    assert!(snapshot_error(env.restore(&driver(0.0, f64::NAN))).contains("driver pedal rate is NaN"));
     assert_eq!(env.snapshot(), before, "failed restores leave the batch as it was");
     env.restore(&good).unwrap();
     assert_eq!(env.snapshot(), good);
@@ -749,4 +833,100 @@ fn lane_groups_are_sorted_by_mode_and_skip_the_rest() {
     assert_eq!(order[..6], [3, 200, 0, 7, 255, 8]);
     assert!(order[6..].iter().all(|&k| k == u16::MAX));
     assert_eq!(by_key(&[None; WINDOW], &mut order), 0);
+}
+
+/// One step's outputs of some rows: observations, rewards, terminated, truncated, info.
+type Rows = (Vec<f32>, Vec<f64>, Vec<bool>, Vec<bool>, Vec<f64>);
+
+/// The rows `rows` of one step's outputs.
+fn rows_of(b: &Bufs, rows: &[usize], d: usize) -> Rows {
+    let mut out: Rows = Default::default();
+    for &i in rows {
+        out.0.extend_from_slice(&b.obs[i * d..(i + 1) * d]);
+        out.1.push(b.reward[i]);
+        out.2.push(b.terminated[i]);
+        out.3.push(b.truncated[i]);
+        out.4.extend_from_slice(&b.info[i * INFO_LEN..(i + 1) * INFO_LEN]);
+    }
+    out
+}
+
+#[test]
+fn a_forked_instance_continues_exactly_as_its_source() {
+    // Every task, with and without the compensator, through episode ends (autoreset: the RNG,
+    // the next scenario and its randomised plant come from the copied state), for thread counts
+    // that split the batches differently; forked from another batch and within one.
+    for task in TASK_NAMES {
+        for comp in [false, true] {
+            let opts = json!({"compensator": comp, "episode_seconds": 0.4});
+            let mut src = BatchEnv::new(task, 37, Some(3), &opts, Some(2)).unwrap();
+            let mut a = Bufs::for_env(&src);
+            src.reset(None, None, &mut a.obs).unwrap();
+            let warm = continue_run(&mut src, &a.obs, 0, 25);
+            a = warm.last().unwrap().clone();
+            let sources = [3, 3, 36, 0, 17, 3];
+            let mut lanes = BatchEnv::new(task, 40, Some(99), &opts, Some(3)).unwrap();
+            let mut b = Bufs::for_env(&lanes);
+            lanes.reset(None, None, &mut b.obs).unwrap();
+            let into = [0, 5, 39, 12, 13, 14];
+            lanes.fork(Some(&src), &sources, &into).unwrap();
+            // Within the source batch too: instance 17 into 30 and 31.
+            src.fork(None, &[17], &[30, 31]).unwrap();
+            let d = src.obs_dim();
+            let mut b_obs = vec![0.0f32; lanes.num_envs() * d];
+            for (&s, &j) in sources.iter().zip(&into) {
+                b_obs[j * d..(j + 1) * d].copy_from_slice(&a.obs[s * d..(s + 1) * d]);
+            }
+            b.obs = b_obs;
+            for k in 25..90 {
+                let act = wobble_actions(&src, &a.obs, k);
+                let mut act_b = vec![0.0f32; lanes.num_envs()];
+                for (&s, &j) in sources.iter().zip(&into) {
+                    act_b[j] = act[s];
+                }
+                let mut act_a = act.clone();
+                act_a[30] = act[17];
+                act_a[31] = act[17];
+                a.step(&mut src, &act_a).unwrap();
+                b.step(&mut lanes, &act_b).unwrap();
+                assert_eq!(rows_of(&b, &into, d), rows_of(&a, &sources, d), "{task} comp={comp} step {k}");
+                assert_eq!(rows_of(&a, &[30, 31], d), rows_of(&a, &[17, 17], d), "{task} comp={comp} step {k}");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_bad_fork_is_an_error_and_changes_nothing() {
+    let opts = json!({"episode_seconds": 1.0});
+    let mut src = BatchEnv::new("TipInRobust-v0", 4, Some(1), &opts, Some(1)).unwrap();
+    let mut env = BatchEnv::new("TipInRobust-v0", 6, Some(2), &opts, Some(1)).unwrap();
+    let fork_error = |r: Result<(), EnvError>| match r {
+        Err(EnvError::Fork(why)) => why,
+        other => panic!("expected a fork error, got {other:?}"),
+    };
+    assert_eq!(env.fork(Some(&src), &[0], &[1]), Err(EnvError::NotReset), "the source is not reset");
+    let mut b = Bufs::for_env(&src);
+    src.reset(None, None, &mut b.obs).unwrap();
+    assert_eq!(env.fork(Some(&src), &[0], &[1]), Err(EnvError::NotReset), "the target is not reset");
+    let mut c = Bufs::for_env(&env);
+    env.reset(None, None, &mut c.obs).unwrap();
+    c.step(&mut env, &[0.2; 6]).unwrap();
+    let before = env.snapshot();
+    assert!(fork_error(env.fork(Some(&src), &[4], &[1])).contains("source index 4"));
+    assert!(fork_error(env.fork(Some(&src), &[0], &[6])).contains("target index 6"));
+    assert!(fork_error(env.fork(Some(&src), &[0, 1], &[1, 2, 3])).contains("2 sources for 3 targets"));
+    let other = BatchEnv::new("TipInRobust-v0", 4, Some(1), &json!({}), Some(1)).unwrap();
+    let mut other = other;
+    let mut o = Bufs::for_env(&other);
+    other.reset(None, None, &mut o.obs).unwrap();
+    assert!(fork_error(env.fork(Some(&other), &[0], &[1])).contains("another task or configuration"));
+    let tipin = BatchEnv::new("TipIn-v0", 4, Some(1), &opts, Some(1)).unwrap();
+    let mut tipin = tipin;
+    let mut t = Bufs::for_env(&tipin);
+    tipin.reset(None, None, &mut t.obs).unwrap();
+    assert!(fork_error(env.fork(Some(&tipin), &[0], &[1])).contains("TipIn-v0 into TipInRobust-v0"));
+    assert_eq!(env.snapshot(), before, "failed forks leave the batch as it was");
+    env.fork(Some(&src), &[], &[]).unwrap();
+    assert_eq!(env.snapshot(), before, "an empty fork changes nothing");
 }

@@ -216,6 +216,11 @@ pub fn spec_to_proto(cfg: &TaskConfig) -> pb::EnvSpec {
         episode_steps: cfg.episode_steps() as u32,
         control_period: cfg.control_period,
         tasks: crate::tasks::TASK_NAMES.iter().map(|t| (*t).into()).collect(),
+        driver: cfg.task.driver().map(|d| pb::DriverModel {
+            gain: d.gain,
+            pedal: d.pedal.map(|p| pb::PedalDynamics { zeta: p.zeta, omega_n: p.omega_n }),
+            preview: d.preview,
+        }),
     }
 }
 

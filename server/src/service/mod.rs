@@ -197,6 +197,34 @@ impl DrivelineEnv for DrivelineService {
         Ok(Response::new(pb::ResetResponse { observations: Some(obs) }))
     }
 
+    async fn fork(&self, req: Request<pb::ForkRequest>) -> Result<Response<pb::ForkResponse>, Status> {
+        let req = req.into_inner();
+        let target = self.registry.get(&req.batch_id)?;
+        let own = req.source_batch_id.is_empty() || req.source_batch_id == req.batch_id;
+        let source = if own { None } else { Some(self.registry.get(&req.source_batch_id)?) };
+        let obs = blocking(move || {
+            let sources: Vec<usize> = req.sources.iter().map(|&i| i as usize).collect();
+            // The source's images are taken under its lock alone: two forks between the same two
+            // batches in opposite directions never wait for each other.
+            let images = match &source {
+                Some(src) => Some(src.lock().images(&sources).map_err(env_status)?),
+                None => None,
+            };
+            let mut env = target.lock();
+            let (n, d) = (env.num_envs(), env.obs_dim());
+            let into: Vec<usize> =
+                if req.into.is_empty() { (0..n).collect() } else { req.into.iter().map(|&j| j as usize).collect() };
+            match &images {
+                Some(images) => env.apply(images, &into),
+                None => env.fork(None, &sources, &into),
+            }
+            .map_err(env_status)?;
+            Ok(f32_tensor(env.observations().to_vec(), n, d, false))
+        })
+        .await?;
+        Ok(Response::new(pb::ForkResponse { observations: Some(obs) }))
+    }
+
     async fn step(&self, req: Request<pb::StepRequest>) -> Result<Response<pb::StepResponse>, Status> {
         Ok(Response::new(step_on_worker(&self.registry, req.into_inner()).await?))
     }

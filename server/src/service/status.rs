@@ -12,6 +12,7 @@ pub fn env_status(e: EnvError) -> Status {
         | EnvError::Shape { .. }
         | EnvError::NonFiniteAction { .. }
         | EnvError::Snapshot(_)
+        | EnvError::Fork(_)
         | EnvError::Threads(_) => Status::invalid_argument(e.to_string()),
         EnvError::NumEnvs(n) if *n > MAX_ENVS => Status::resource_exhausted(e.to_string()),
         EnvError::NumEnvs(_) => Status::invalid_argument(e.to_string()),

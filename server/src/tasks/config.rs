@@ -11,7 +11,7 @@ use crate::params::{self, DrivelineParams};
 /// A task option that cannot be used.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum ConfigError {
-    #[error("unknown task `{0}` (known: TipIn-v0, TipInRobust-v0, SpeedTracking-v0, SpeedTrackingRobust-v0)")]
+    #[error("unknown task `{0}` (known: {known})", known = super::TASK_NAMES.join(", "))]
     UnknownTask(String),
     #[error("unknown option `{0}` (known: {known})", known = OPTION_NAMES.join(", "))]
     UnknownOption(String),
@@ -99,13 +99,15 @@ pub struct RewardWeights {
 }
 
 impl RewardWeights {
-    /// Defaults per family, chosen so that for the pass-through controller (engine torque =
+    /// Defaults per task, chosen so that for the pass-through controller (engine torque =
     /// driver demand) on the default scenarios the tracking and jerk terms are of the same size
-    /// (see the README's task section for the measured magnitudes).
-    pub fn default_for(family: Family) -> Self {
-        match family {
-            Family::TipIn => Self { track: 1.0, jerk: 0.007, torque_rate: 1e-5 },
-            Family::SpeedTracking => Self { track: 1.0, jerk: 1e-4, torque_rate: 1e-5 },
+    /// (see the README's task section for the measured magnitudes). SpeedTracking-v1's driver
+    /// shakes the car a tenth as much as v0's, so its jerk weighs ten times more.
+    pub fn default_for(task: TaskId) -> Self {
+        match (task.family, task.version) {
+            (Family::TipIn, _) => Self { track: 1.0, jerk: 0.007, torque_rate: 1e-5 },
+            (Family::SpeedTracking, 0) => Self { track: 1.0, jerk: 1e-4, torque_rate: 1e-5 },
+            (Family::SpeedTracking, _) => Self { track: 1.0, jerk: 1e-3, torque_rate: 1e-5 },
         }
     }
 }
@@ -178,7 +180,7 @@ impl TaskConfig {
                 Family::TipIn => 5.0,
                 Family::SpeedTracking => 30.0,
             },
-            reward_weights: RewardWeights::default_for(task.family),
+            reward_weights: RewardWeights::default_for(task),
             observe,
             autoreset_mode: AutoresetMode::NextStep,
             substep: 1e-3,

@@ -1,14 +1,17 @@
 //! Anti-jerk tasks: what an episode is (scenario, observation, reward), independent of how many
 //! instances are stepped at once (that is `batch`).
 //!
-//! Four registered tasks: `TipIn-v0`, `TipInRobust-v0`, `SpeedTracking-v0`,
-//! `SpeedTrackingRobust-v0`. The robust variants differ only in their default configuration
-//! (randomised plant, sensor noise, torque delay and actuator lag).
+//! Registered tasks: `TipIn-v0`, `TipInRobust-v0`, `SpeedTracking-v1`, `SpeedTrackingRobust-v1`,
+//! and for reproduction `SpeedTracking-v0`, `SpeedTrackingRobust-v0` (whose driver model is
+//! unstable over part of the robust family, see [`DriverModel`]). The robust variants differ only
+//! in their default configuration (randomised plant, sensor noise, torque delay and actuator lag).
 
 mod config;
+mod driver;
 mod scenario;
 
 pub use self::config::{AutoresetMode, ConfigError, OPTION_NAMES, Observe, RewardWeights, TORQUE_LIMITS, TaskConfig};
+pub use self::driver::{DRIVER_V0, DRIVER_V1, DriverModel, Pedal, PedalFilter, PedalFilterState};
 pub use self::scenario::{
     PedalLanes, PedalSampler, PedalState, PedalTransition, Scenario, SpeedProfile, TipInScenario,
 };
@@ -27,32 +30,54 @@ pub enum Family {
 pub struct TaskId {
     pub family: Family,
     pub robust: bool,
+    /// The task's version (the `-vN` of its name).
+    pub version: u8,
 }
 
-/// Every registered task name, in a stable order.
-pub const TASK_NAMES: [&str; 4] = ["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0", "SpeedTrackingRobust-v0"];
+/// Every registered task name, in a stable order: the latest versions first.
+pub const TASK_NAMES: [&str; 6] = [
+    "TipIn-v0",
+    "TipInRobust-v0",
+    "SpeedTracking-v1",
+    "SpeedTrackingRobust-v1",
+    "SpeedTracking-v0",
+    "SpeedTrackingRobust-v0",
+];
 
 impl TaskId {
     /// Parses a task name; a `driveline_env/` prefix is accepted.
     pub fn parse(name: &str) -> Result<Self, ConfigError> {
         let bare = name.strip_prefix("driveline_env/").unwrap_or(name);
-        let (family, robust) = match bare {
-            "TipIn-v0" => (Family::TipIn, false),
-            "TipInRobust-v0" => (Family::TipIn, true),
-            "SpeedTracking-v0" => (Family::SpeedTracking, false),
-            "SpeedTrackingRobust-v0" => (Family::SpeedTracking, true),
+        let (family, robust, version) = match bare {
+            "TipIn-v0" => (Family::TipIn, false, 0),
+            "TipInRobust-v0" => (Family::TipIn, true, 0),
+            "SpeedTracking-v0" => (Family::SpeedTracking, false, 0),
+            "SpeedTrackingRobust-v0" => (Family::SpeedTracking, true, 0),
+            "SpeedTracking-v1" => (Family::SpeedTracking, false, 1),
+            "SpeedTrackingRobust-v1" => (Family::SpeedTracking, true, 1),
             _ => return Err(ConfigError::UnknownTask(name.to_owned())),
         };
-        Ok(Self { family, robust })
+        Ok(Self { family, robust, version })
     }
 
     /// The registered name (without the `driveline_env/` prefix).
     pub fn name(self) -> &'static str {
-        match (self.family, self.robust) {
-            (Family::TipIn, false) => TASK_NAMES[0],
-            (Family::TipIn, true) => TASK_NAMES[1],
-            (Family::SpeedTracking, false) => TASK_NAMES[2],
-            (Family::SpeedTracking, true) => TASK_NAMES[3],
+        match (self.family, self.robust, self.version) {
+            (Family::TipIn, false, _) => "TipIn-v0",
+            (Family::TipIn, true, _) => "TipInRobust-v0",
+            (Family::SpeedTracking, false, 0) => "SpeedTracking-v0",
+            (Family::SpeedTracking, true, 0) => "SpeedTrackingRobust-v0",
+            (Family::SpeedTracking, false, _) => "SpeedTracking-v1",
+            (Family::SpeedTracking, true, _) => "SpeedTrackingRobust-v1",
+        }
+    }
+
+    /// The SpeedTracking driver model of this task (`None` for TipIn, whose demand is the pedal).
+    pub fn driver(self) -> Option<&'static DriverModel> {
+        match (self.family, self.version) {
+            (Family::TipIn, _) => None,
+            (Family::SpeedTracking, 0) => Some(&DRIVER_V0),
+            (Family::SpeedTracking, _) => Some(&DRIVER_V1),
         }
     }
 }
@@ -109,7 +134,7 @@ pub const SPEED_CHANNELS: [Channel; 10] = [
     ch("speed_ref", "m/s", 0.0, 30.0, 0.0, "reference vehicle speed now"),
     ch("speed_ref_0p5s", "m/s", 0.0, 30.0, 0.0, "reference vehicle speed 0.5 s ahead"),
     ch("speed_ref_1s", "m/s", 0.0, 30.0, 0.0, "reference vehicle speed 1 s ahead"),
-    ch("demand", "N*m", -100.0, 400.0, 0.0, "driver model's torque (rigid feedforward + P on speed)"),
+    ch("demand", "N*m", -100.0, 400.0, 0.0, "driver model's torque demand (see the task's `driver`)"),
     PREV_TORQUE,
 ];
 
@@ -194,6 +219,7 @@ pub fn spec_json(cfg: &TaskConfig) -> serde_json::Value {
         },
         "info_fields": INFO_FIELDS.iter().map(|f| f.0).collect::<Vec<_>>(),
         "info_docs": INFO_FIELDS.iter().map(|f| f.1).collect::<Vec<_>>(),
+        "driver": cfg.task.driver().map(DriverModel::to_json),
         "episode_steps": cfg.episode_steps(),
         "control_period": cfg.control_period,
         "config": cfg.to_json(),
@@ -211,5 +237,6 @@ mod tests {
             assert_eq!(TaskId::parse(&format!("driveline_env/{name}")).unwrap().name(), name);
         }
         assert!(TaskId::parse("Pendulum-v1").unwrap_err().to_string().contains("Pendulum-v1"));
+        assert!(TaskId::parse("TipIn-v1").is_err());
     }
 }

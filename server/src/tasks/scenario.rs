@@ -273,8 +273,6 @@ pub struct SpeedProfile {
 pub const SPEED_MAX: f64 = 8.0;
 /// Largest reference acceleration magnitude [m/s²].
 pub const ACCEL_MAX: f64 = 1.5;
-/// Proportional gain of the SpeedTracking driver model [N·m per m/s].
-pub const DRIVER_GAIN: f64 = 100.0;
 
 impl SpeedProfile {
     /// Draws a random stop-and-go cycle covering `[0, horizon]` s: a stop, then ramps with
@@ -345,13 +343,12 @@ impl SpeedProfile {
         }
     }
 
-    /// The driver model's torque [N·m] at time `t` for a measured vehicle speed `v`: the torque
-    /// the rigid driveline needs to follow the reference, plus [`DRIVER_GAIN`] on the speed error.
-    pub fn driver_torque(&self, rigid: &RigidDriveline, t: f64, v: f64) -> f64 {
+    /// The engine torque [N·m] the rigid driveline needs to follow the reference at time `t`
+    /// (the driver model's feedforward, see [`super::DriverModel`]).
+    pub fn feedforward(&self, rigid: &RigidDriveline, t: f64) -> f64 {
         let (vr, ar) = (self.value(t), self.slope(t));
         let w = vr / rigid.rw;
-        let feedforward = (rigid.inertia * ar / rigid.rw + rigid.damping * w + rigid.drag * w * w.abs()) / rigid.tr;
-        feedforward + DRIVER_GAIN * (vr - v)
+        (rigid.inertia * ar / rigid.rw + rigid.damping * w + rigid.drag * w * w.abs()) / rigid.tr
     }
 }
 

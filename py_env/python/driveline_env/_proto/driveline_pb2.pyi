@@ -81,7 +81,7 @@ class ActionMapping(_message.Message):
     def __init__(self, torque_min: _Optional[float] = ..., torque_max: _Optional[float] = ...) -> None: ...
 
 class EnvSpec(_message.Message):
-    __slots__ = ("task", "observation", "action", "action_mapping", "config", "info_fields", "info_docs", "episode_steps", "control_period", "tasks")
+    __slots__ = ("task", "observation", "action", "action_mapping", "config", "info_fields", "info_docs", "episode_steps", "control_period", "tasks", "driver")
     TASK_FIELD_NUMBER: _ClassVar[int]
     OBSERVATION_FIELD_NUMBER: _ClassVar[int]
     ACTION_FIELD_NUMBER: _ClassVar[int]
@@ -92,6 +92,7 @@ class EnvSpec(_message.Message):
     EPISODE_STEPS_FIELD_NUMBER: _ClassVar[int]
     CONTROL_PERIOD_FIELD_NUMBER: _ClassVar[int]
     TASKS_FIELD_NUMBER: _ClassVar[int]
+    DRIVER_FIELD_NUMBER: _ClassVar[int]
     task: str
     observation: SpaceSpec
     action: SpaceSpec
@@ -102,7 +103,26 @@ class EnvSpec(_message.Message):
     episode_steps: int
     control_period: float
     tasks: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, task: _Optional[str] = ..., observation: _Optional[_Union[SpaceSpec, _Mapping]] = ..., action: _Optional[_Union[SpaceSpec, _Mapping]] = ..., action_mapping: _Optional[_Union[ActionMapping, _Mapping]] = ..., config: _Optional[_Union[BatchConfig, _Mapping]] = ..., info_fields: _Optional[_Iterable[str]] = ..., info_docs: _Optional[_Iterable[str]] = ..., episode_steps: _Optional[int] = ..., control_period: _Optional[float] = ..., tasks: _Optional[_Iterable[str]] = ...) -> None: ...
+    driver: DriverModel
+    def __init__(self, task: _Optional[str] = ..., observation: _Optional[_Union[SpaceSpec, _Mapping]] = ..., action: _Optional[_Union[SpaceSpec, _Mapping]] = ..., action_mapping: _Optional[_Union[ActionMapping, _Mapping]] = ..., config: _Optional[_Union[BatchConfig, _Mapping]] = ..., info_fields: _Optional[_Iterable[str]] = ..., info_docs: _Optional[_Iterable[str]] = ..., episode_steps: _Optional[int] = ..., control_period: _Optional[float] = ..., tasks: _Optional[_Iterable[str]] = ..., driver: _Optional[_Union[DriverModel, _Mapping]] = ...) -> None: ...
+
+class DriverModel(_message.Message):
+    __slots__ = ("gain", "pedal", "preview")
+    GAIN_FIELD_NUMBER: _ClassVar[int]
+    PEDAL_FIELD_NUMBER: _ClassVar[int]
+    PREVIEW_FIELD_NUMBER: _ClassVar[int]
+    gain: float
+    pedal: PedalDynamics
+    preview: float
+    def __init__(self, gain: _Optional[float] = ..., pedal: _Optional[_Union[PedalDynamics, _Mapping]] = ..., preview: _Optional[float] = ...) -> None: ...
+
+class PedalDynamics(_message.Message):
+    __slots__ = ("zeta", "omega_n")
+    ZETA_FIELD_NUMBER: _ClassVar[int]
+    OMEGA_N_FIELD_NUMBER: _ClassVar[int]
+    zeta: float
+    omega_n: float
+    def __init__(self, zeta: _Optional[float] = ..., omega_n: _Optional[float] = ...) -> None: ...
 
 class FactorRange(_message.Message):
     __slots__ = ("low", "high")
@@ -452,3 +472,21 @@ class SimulateResponse(_message.Message):
     units: _containers.RepeatedScalarFieldContainer[str]
     data: DoubleTensor
     def __init__(self, columns: _Optional[_Iterable[str]] = ..., units: _Optional[_Iterable[str]] = ..., data: _Optional[_Union[DoubleTensor, _Mapping]] = ...) -> None: ...
+
+class ForkRequest(_message.Message):
+    __slots__ = ("batch_id", "source_batch_id", "sources", "into")
+    BATCH_ID_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_BATCH_ID_FIELD_NUMBER: _ClassVar[int]
+    SOURCES_FIELD_NUMBER: _ClassVar[int]
+    INTO_FIELD_NUMBER: _ClassVar[int]
+    batch_id: str
+    source_batch_id: str
+    sources: _containers.RepeatedScalarFieldContainer[int]
+    into: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, batch_id: _Optional[str] = ..., source_batch_id: _Optional[str] = ..., sources: _Optional[_Iterable[int]] = ..., into: _Optional[_Iterable[int]] = ...) -> None: ...
+
+class ForkResponse(_message.Message):
+    __slots__ = ("observations",)
+    OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
+    observations: Tensor
+    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...

@@ -86,6 +86,11 @@ class DrivelineEnvStub:
                 request_serializer=driveline_dot_v1_dot_driveline__pb2.RestoreBatchRequest.SerializeToString,
                 response_deserializer=driveline_dot_v1_dot_driveline__pb2.RestoreBatchResponse.FromString,
                 _registered_method=True)
+        self.Fork = channel.unary_unary(
+                '/driveline.v1.DrivelineEnv/Fork',
+                request_serializer=driveline_dot_v1_dot_driveline__pb2.ForkRequest.SerializeToString,
+                response_deserializer=driveline_dot_v1_dot_driveline__pb2.ForkResponse.FromString,
+                _registered_method=True)
 
 
 class DrivelineEnvServicer:
@@ -168,6 +173,17 @@ class DrivelineEnvServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Fork(self, request, context):
+        """Copies instances' complete state (as a snapshot holds it) into instances of a batch, in
+        memory: a copied instance continues bit-exactly as its source would under the same actions
+        (a sampling planner's rollouts on the true plant). The source is the batch itself or another
+        batch of the same task and resolved configuration on this server. Indices out of range, a
+        source of another configuration or an unreset batch are errors that change nothing.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_DrivelineEnvServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -220,6 +236,11 @@ def add_DrivelineEnvServicer_to_server(servicer, server):
                     servicer.RestoreBatch,
                     request_deserializer=driveline_dot_v1_dot_driveline__pb2.RestoreBatchRequest.FromString,
                     response_serializer=driveline_dot_v1_dot_driveline__pb2.RestoreBatchResponse.SerializeToString,
+            ),
+            'Fork': grpc.unary_unary_rpc_method_handler(
+                    servicer.Fork,
+                    request_deserializer=driveline_dot_v1_dot_driveline__pb2.ForkRequest.FromString,
+                    response_serializer=driveline_dot_v1_dot_driveline__pb2.ForkResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -493,6 +514,33 @@ class DrivelineEnv:
             '/driveline.v1.DrivelineEnv/RestoreBatch',
             driveline_dot_v1_dot_driveline__pb2.RestoreBatchRequest.SerializeToString,
             driveline_dot_v1_dot_driveline__pb2.RestoreBatchResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Fork(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/driveline.v1.DrivelineEnv/Fork',
+            driveline_dot_v1_dot_driveline__pb2.ForkRequest.SerializeToString,
+            driveline_dot_v1_dot_driveline__pb2.ForkResponse.FromString,
             options,
             channel_credentials,
             insecure,
