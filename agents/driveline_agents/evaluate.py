@@ -69,13 +69,16 @@ def evaluate(
 
 
 def controller_factories(designs: str = "agents/designs") -> dict[str, Callable[[DrivelineVectorEnv], Any]]:
-    """Every controller of ``driveline_agents.controllers`` plus the QFT designs in ``designs``."""
+    """Every controller of ``driveline_agents.controllers``, the MPCs of ``driveline_agents.mpc``
+    (imported here: ``mpc`` builds on ``controllers``) and the QFT designs in ``designs``."""
     from pathlib import Path
 
     from driveline_agents.controllers import CONTROLLERS, LoopController
+    from driveline_agents.mpc import MPC_CONTROLLERS
     from driveline_agents.qft import Design
 
     out: dict[str, Callable[[DrivelineVectorEnv], Any]] = {n: c.for_env for n, c in CONTROLLERS.items()}
+    out.update({n: c.for_env for n, c in MPC_CONTROLLERS.items()})
     for path in sorted(Path(designs).glob("*.json")):
         d = Design.load(path)
         out[d.name] = lambda v, d=d: LoopController.from_design(v, d)
