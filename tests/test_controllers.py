@@ -34,7 +34,7 @@ def test_tustin_matches_the_continuous_response() -> None:
         DiscreteSISO.tustin([1.0, 0.0], [1.0], 0.01, 1)
 
 
-@pytest.mark.parametrize("task", ["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0", "SpeedTrackingRobust-v0"])
+@pytest.mark.parametrize("task", ["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v1", "SpeedTrackingRobust-v1"])
 @pytest.mark.parametrize("compensator", [False, True])
 def test_every_controller_runs_whole_episodes(task: str, compensator: bool) -> None:
     for name, make in factories().items():

@@ -71,3 +71,126 @@ def test_committed_driveline_designs_meet_their_specifications(name: str) -> Non
     specs, _ = qft.driveline_specs(qft.LinearPlant.nominal())
     ch = qft.check(plants, specs, design.controller, (30.0, 50.0, 100.0, 200.0))
     assert ch.met, ch.worst()
+
+
+# ---------------------------------------------------------------------------------------------
+# Robust designs (issue 43): the robust tasks' own family, sensor noise, the binding comparison
+
+ROBUST_DESIGNS = sorted(p.stem for p in (ROOT / "agents" / "designs").glob("qft_*robust*.json"))
+
+
+@pytest.mark.parametrize("name", ROBUST_DESIGNS)
+def test_committed_robust_designs_meet_their_specifications_over_their_family(name: str) -> None:
+    d = json.loads((ROOT / "agents" / "designs" / f"{name}.json").read_text())
+    assert d["all_met"] and d["nominal_closed_loop_stable"] and d["family"] in ("TipIn", "SpeedTracking")
+    # Rebuild the plant set and the specifications from the JSON's recipe and check afresh.
+    plants, specs = qft.design_plant_set(d)
+    assert plants.points.shape[0] > d["notes"]["plant_set"]["identified"]  # identified + parametric
+    ch = qft.check(plants, specs, qft.Design.from_dict(d).controller, qft.HF_FREQS)
+    assert ch.met, ch.worst()
+    assert {s.kind for s in specs} >= {"robust_stability", "input_disturbance", "noise_rate", "tracking"}
+    assert ch.margins["noise_rate_nominal"].min() >= 0.0
+    # The per-frequency noise bound holds the RMS torque rate it causes within the budget.
+    noise = qft.SensorNoise.of_task(d["task"], qft.Measurement.from_dict(d["measurement"]))
+    rate = qft.noise_rms_rate(plants, qft.Design.from_dict(d).controller, noise)
+    assert rate <= d["notes"]["noise_budget"] and rate == pytest.approx(d["notes"]["noise_rms_rate"], rel=1e-6)
+
+
+def test_noise_rate_matches_a_simulation_of_the_digital_loop_parts() -> None:
+    # White noise on wheel speed and acceleration through the blend and a Tustin controller (open
+    # loop, so C/(1+L) = C): the sampled torque's RMS rate against SensorNoise.rms_rate (Parseval).
+    from driveline_agents.controllers import DiscreteSISO, _Blend
+
+    period, rw, n = 0.01, 0.304, 400
+    meas = qft.Measurement("blend", 3.0)
+    noise = qft.SensorNoise({"wheel_speed": 0.05, "accel": 0.05}, meas, rw, period)
+    ctrl = qft.LoopShape(2.0, 0, [("lead", [5.0, 4.0]), ("complex_pole", [40.0, 0.5])])
+    c, blend = DiscreteSISO.tustin(*ctrl.tf(), period, n), _Blend(3.0, rw, period, n)
+    rng = np.random.default_rng(0)
+    u = []
+    for _ in range(3000):
+        w = blend.step(rng.normal(0, 0.05, n), rng.normal(0, 0.05, n))
+        u.append(c.step(w))
+    u = np.array(u)[500:]
+    simulated = float(np.sqrt(np.mean((np.diff(u, axis=0) / period) ** 2)))
+    predicted = noise.rms_rate(lambda w: ctrl.at(qft.tustin_warp(w, period)))
+    assert simulated == pytest.approx(predicted, rel=0.03)
+
+
+def test_the_blend_passes_the_wheel_speed_without_lag() -> None:
+    from driveline_agents.controllers import _Blend
+
+    period, rw = 0.01, 0.304
+    t = np.arange(0, 3.0, period)
+    w = 5.0 + 2.0 * t + 0.3 * np.sin(11.0 * t)  # a tip-in ramp with shuffle
+    a = rw * (2.0 + 3.3 * np.cos(11.0 * t))
+    b = _Blend(3.0, rw, period, 1)
+    b.reset(np.ones(1, dtype=bool), w[:1], a[:1])
+    est = np.array([b.step(w[k : k + 1], a[k : k + 1])[0] for k in range(1, len(t))])
+    assert np.max(np.abs(est - w[1:])) < 2e-3
+
+
+def test_measurements_and_loop_controllers_refuse_unknown_fields() -> None:
+    from driveline_agents.controllers import LoopController
+    from driveline_env import DrivelineVectorEnv
+
+    with pytest.raises(TypeError, match="unknown measurement"):
+        qft.Measurement.from_dict({"kind": "blend", "omega": 3.0})
+    with pytest.raises(ValueError, match="kind"):
+        qft.Measurement("accel")
+    venv = DrivelineVectorEnv("TipInRobust-v0", 2)
+    d = json.loads((ROOT / "agents" / "designs" / "qft_tipin.json").read_text())
+    with pytest.raises(TypeError):
+        LoopController.from_design(venv, d, bogus=1)
+    venv.close()
+
+
+def test_environment_templates_agree_with_ident_without_the_compensator() -> None:
+    # The route the compensated family is identified by (the task's own environment) gives the
+    # same responses as ident.identified_templates where both apply.
+    import driveline_env
+    from driveline_env import ident
+
+    w = [2.0, 10.0, 20.0]
+    inputs = [(250.0, 1.2, 20.0), (100.0, 0.5912, 3.0)]
+    f = {"Jeq": 1.1, "alpha_bl": 1.4}
+    base = driveline_env.params()
+    env = qft.environment_templates("TipInRobust-v0", w, inputs, [f])
+    ref = ident.identified_templates(w, inputs, params={k: base[k] * v for k, v in f.items()})
+    assert np.max(np.abs(env / ref - 1)) < 0.01
+
+
+def test_environment_templates_behind_the_compensator_agree_with_ident() -> None:
+    # The compensator runs once and its torque drives the plant: on the nominal task (the inverse
+    # of the plant it drives) that is ident's compensated identification.
+    from driveline_env import ident
+
+    w, inputs = [1.0, 2.0, 5.0], [(250.0, 1.2, 20.0), (100.0, 0.5912, 3.0)]
+    env = qft.environment_templates("TipIn-v0", w, inputs, [{}], compensator=True)
+    ref = ident.identified_templates(w, inputs, compensator=True, omega_b=45.0)
+    assert np.max(np.abs(env / ref - 1)) < 0.01
+
+
+def test_robust_family_reads_the_task_delay_lag_and_ranges() -> None:
+    plants = qft.PlantSet.robust("TipInRobust-v0", samples=0, freqs=[1.0, 10.0, 20.0])
+    assert plants.delay == pytest.approx(0.025) and plants.period == 0.01
+    assert plants.recipe["lag_tau"] == 0.05 and plants.recipe["ranges"]["Kcl"] == [0.8, 1.2]
+    # The nominal carries the delay and the lag: against the bare linear twin at 20 rad/s.
+    bare = qft.LinearPlant.nominal().frequency_response(np.array([20.0]))[0]
+    lagged = bare * np.exp(-1j * 20.0 * 0.025) / (1j * 20.0 * 0.05 + 1)
+    assert plants.nominal[2] == pytest.approx(lagged) and plants.nominal_at(np.array([20.0]))[0] == pytest.approx(
+        lagged
+    )
+    assert not qft.is_robust("TipIn-v0") and qft.is_robust("TipInRobust-v0")
+
+
+def test_binding_comparison_runs_at_a_reduced_size(tmp_path: Path) -> None:
+    result, sets = qft.binding("TipInRobust-v0", gammas=(8.0, 4.5), samples=0, starts=1, maxiter=200)
+    assert result["binding_damping"] in (8.0, 4.5)
+    for comp in ("False", "True"):
+        row = result["at_binding"][comp]
+        assert row["damping"] == result["binding_damping"] and np.isfinite(row["hf_gain_db"])
+    paths = qft.write_binding(result, sets, tmp_path)
+    assert all(p.exists() for p in paths)
+    text = (tmp_path / "qft_binding.md").read_text()
+    assert "| plant + compensator |" in text and "crossover" in text

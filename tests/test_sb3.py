@@ -18,6 +18,8 @@ from driveline_env.sb3 import DrivelineVecEnv
 def test_sb3_check_env(env_id: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # Gymnasium's own warning for an id with a newer version (SpeedTracking-v0): expected.
+        warnings.filterwarnings("ignore", r".*is out of date.*", DeprecationWarning)
         check_env(gym.make(env_id).unwrapped, warn=True, skip_render_check=True)
 
 

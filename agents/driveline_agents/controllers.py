@@ -17,7 +17,8 @@ Every controller adds a correction to the driver's ``demand`` (the ``PassThrough
   under the demand as the reference, and a counter-phase torque on the (washed-out) difference
   between measured and reference engine speed.
 - ``LoopController``: a designed ``C(s)`` (and prefilter ``F(s)``) on the wheel-speed error against
-  the rigid reference model: how QFT designs run (``driveline_agents.qft``).
+  the rigid reference model: how QFT designs run (``driveline_agents.qft``); the wheel speed is the
+  measured one or (``Measurement("blend")``) its complementary blend with the acceleration.
 - ``LQG``: an LQ regulator of the linearised driveline's relative motion with a steady-state Kalman
   observer from engine speed, wheel speed and acceleration.
 """
@@ -48,7 +49,7 @@ class Controller:
         self.names: list[str] = list(spec["observation"]["names"])
         self.family = "TipIn" if "accel_ref" in self.names else "SpeedTracking"
         self.period = float(spec["control_period"])
-        self.limits = tuple(float(v) for v in spec.get("torque_limits", (-100.0, 400.0)))
+        self.limits = tuple(float(v) for v in spec["action"]["torque_limits"])
         cfg_params = dict(spec.get("config", {}).get("params", {}))
         self.plant = LinearPlant.nominal(params if params is not None else cfg_params or None)
 
@@ -158,13 +159,13 @@ class DiscreteSISO:
 class PID(Controller):
     """``demand + (Kp + Ki/s + Kd s/(τ s + 1)) e`` with ``e`` the acceleration error (TipIn,
     [m/s²]) or the speed error (SpeedTracking, [m/s]); gains tuned on the nominal plant among those
-    that stay better than ``PassThrough`` on the robust variant (``python -m driveline_agents.tune``).
-    In SpeedTracking the demand already holds the driver model's 100 N·m per m/s of speed error,
-    which excites the shuffle: the tuned correction takes most of it back (Kp = −95)."""
+    that stay better than ``PassThrough`` on the robust variant (``python -m driveline_agents.tune``;
+    SpeedTracking on ``SpeedTracking-v1``, whose demand already closes a slow speed loop through the
+    driver's pedal)."""
 
     name = "PID"
     #: Tuned gains per family: (Kp, Ki, Kd, τ).
-    GAINS = {"TipIn": (1.0, 1.0, 12.0, 0.02), "SpeedTracking": (-95.0, 0.3, -5.0, 0.05)}
+    GAINS = {"TipIn": (1.0, 1.0, 12.0, 0.02), "SpeedTracking": (5.0, 0.3, 2.0, 0.05)}
 
     def __init__(self, spec: dict[str, Any], num_envs: int, gains: tuple[float, ...] | None = None, **kw: Any) -> None:
         super().__init__(spec, num_envs, **kw)
@@ -188,23 +189,36 @@ class PID(Controller):
 
 
 class _Reference:
-    """Per-instance reference wheel speed: the rigid driveline's under the demand. TipIn: the
-    trapezoidal integral of the task's ``accel_ref`` (the rigid response, which the task computes
-    from the demand at every substep); SpeedTracking: ``speed_ref / rw``."""
+    """Per-instance reference wheel speed: the rigid driveline's under the demand. ``kind="task"``:
+    from the task's channels, TipIn the trapezoidal integral of ``accel_ref`` (the rigid response,
+    which the task computes from the demand at every substep), SpeedTracking ``speed_ref / rw``;
+    ``kind="rigid"``: the rigid model (``LinearPlant.rigid``) advanced under the demand held over
+    each period, in either family (in SpeedTracking the driver's reference speed has corners and
+    leads the vehicle, so a loop on ``speed_ref`` acts on more than the driveline's shuffle)."""
 
-    def __init__(self, ctrl: Controller) -> None:
-        self.ctrl = ctrl
+    KINDS = ("task", "rigid")
+
+    def __init__(self, ctrl: Controller, kind: str = "task") -> None:
+        if kind not in self.KINDS:
+            raise ValueError(f"reference must be one of {self.KINDS}, got {kind!r}")
+        self.ctrl, self.kind = ctrl, kind
         n = ctrl.num_envs
-        self.omega, self.accel = np.zeros(n), np.zeros(n)
+        self.omega, self.accel, self.demand = np.zeros(n), np.zeros(n), np.zeros(n)
 
     def reset(self, mask: np.ndarray, obs: np.ndarray) -> None:
         self.omega[mask] = self.ctrl.col(obs, "wheel_speed")[mask]
-        if self.ctrl.family == "TipIn":
+        if self.kind == "rigid":
+            self.demand[mask] = self.ctrl.col(obs, "demand")[mask]
+        elif self.ctrl.family == "TipIn":
             self.accel[mask] = self.ctrl.col(obs, "accel_ref")[mask]
 
     def step(self, obs: np.ndarray) -> np.ndarray:
         """The reference now [rad/s]."""
         c = self.ctrl
+        if self.kind == "rigid":
+            self.omega = c.plant.rigid.advance(self.omega, self.demand, c.period)
+            self.demand = c.col(obs, "demand")
+            return self.omega
         if c.family != "TipIn":
             return c.col(obs, "speed_ref") / c.plant.rw
         a = c.col(obs, "accel_ref")
@@ -220,7 +234,7 @@ class SurgeDamping(Controller):
 
     name = "SurgeDamping"
     #: Tuned (K [N·m per rad/s], ωh [rad/s]) per family.
-    GAINS = {"TipIn": (3.0, 0.1), "SpeedTracking": (2.0, 0.1)}
+    GAINS = {"TipIn": (3.0, 0.1), "SpeedTracking": (2.0, 0.5)}
 
     def __init__(
         self, spec: dict[str, Any], num_envs: int, gains: tuple[float, float] | None = None, **kw: Any
@@ -243,9 +257,74 @@ class SurgeDamping(Controller):
         return demand - self.gain * self.washout.step(diff)
 
 
+@dataclass(frozen=True)
+class Measurement:
+    """How a loop measures the wheel speed: ``"wheel_speed"`` (the channel as it is), or ``"blend"``,
+    the complementary filter ``ω̂ = ωc/(s + ωc)·ωw + 1/(rw (s + ωc))·a`` of the wheel speed and the
+    acceleration ``a = rw ω̇w``. The two weights sum to one on the true signal, so the loop sees ``ωw``
+    without lag, while the noise is the wheel speed's below ``ωc`` and the integrated acceleration's
+    above: on the robust tasks (0.05 rad/s, 0.05 m/s² per sample) the blend's noise at 30 rad/s is
+    about 0.007 rad/s against 0.05, and the torque rate of a loop falls with it."""
+
+    kind: str = "wheel_speed"
+    #: Crossover ωc of the blend [rad/s] (default 3).
+    omega_c: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("wheel_speed", "blend"):
+            raise ValueError(f'measurement kind must be "wheel_speed" or "blend", got {self.kind!r}')
+        if not (np.isfinite(self.omega_c) and self.omega_c > 0):
+            raise ValueError(f"omega_c must be a finite frequency > 0 rad/s, got {self.omega_c!r}")
+
+    def filters(self, rw: float) -> dict[str, tuple[list[float], list[float]]]:
+        """``channel: (num, den)`` in s whose outputs sum to the measured wheel speed."""
+        if self.kind == "wheel_speed":
+            return {"wheel_speed": ([1.0], [1.0])}
+        wc = self.omega_c
+        return {"wheel_speed": ([wc], [1.0, wc]), "accel": ([1.0 / rw], [1.0, wc])}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "omega_c": self.omega_c}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> Measurement:
+        d = d or {}
+        unknown = set(d) - {"kind", "omega_c"}
+        if unknown:
+            raise TypeError(f"unknown measurement fields {sorted(unknown)}")
+        return cls(str(d.get("kind", "wheel_speed")), float(d.get("omega_c", 3.0)))
+
+
+class _Blend:
+    """The ``Measurement("blend")`` filter on N instances: ``ẋ = −ωc x + ωc ωw + a/rw`` by the
+    trapezoidal rule (Tustin of both weights), started at the measured speed so that no transient
+    follows a reset, even mid-acceleration."""
+
+    def __init__(self, omega_c: float, rw: float, period: float, n: int) -> None:
+        h = 0.5 * omega_c * period
+        self.alpha, self.beta = (1.0 - h) / (1.0 + h), 0.5 * period / (1.0 + h)
+        self.omega_c, self.rw = omega_c, rw
+        self.x, self.prev = np.zeros(n), np.zeros(n)
+
+    def _input(self, w: np.ndarray, a: np.ndarray) -> np.ndarray:
+        return self.omega_c * w + a / self.rw
+
+    def reset(self, mask: np.ndarray, w: np.ndarray, a: np.ndarray) -> None:
+        self.x[mask] = w[mask]
+        self.prev[mask] = self._input(w, a)[mask]
+
+    def step(self, w: np.ndarray, a: np.ndarray) -> np.ndarray:
+        f = self._input(w, a)
+        self.x = self.alpha * self.x + self.beta * (self.prev + f)
+        self.prev = f
+        return self.x
+
+
 class LoopController(Controller):
-    """``demand + C(s)·(F(s)·ω_ref − ωw)``: a designed loop on the wheel speed, ``ω_ref`` the rigid
-    driveline's wheel speed under the demand. ``C`` and ``F`` are ``(num, den)`` in s."""
+    """``demand + C(s)·(F(s)·ω_ref − ω̂w)``: a designed loop on the wheel speed, ``ω_ref`` the rigid
+    driveline's wheel speed under the demand (``reference``: ``"task"`` or ``"rigid"``, see
+    ``_Reference``), ``ω̂w`` the ``measurement`` (default: the wheel-speed channel). ``C`` and ``F``
+    are ``(num, den)`` in s."""
 
     name = "Loop"
 
@@ -256,14 +335,19 @@ class LoopController(Controller):
         c: tuple[Any, Any] = ([1.0], [1.0]),
         f: tuple[Any, Any] = ([1.0], [1.0]),
         name: str | None = None,
+        measurement: Measurement | dict[str, Any] | None = None,
+        reference: str = "task",
         **kw: Any,
     ) -> None:
         super().__init__(spec, num_envs, **kw)
         if name:
             self.name = name
+        self.measurement = measurement if isinstance(measurement, Measurement) else Measurement.from_dict(measurement)
         self.c = DiscreteSISO.tustin(*c, self.period, self.num_envs)
         self.f = DiscreteSISO.tustin(*f, self.period, self.num_envs)
-        self.ref = _Reference(self)
+        self.ref = _Reference(self, reference)
+        m = self.measurement
+        self.blend = _Blend(m.omega_c, self.plant.rw, self.period, self.num_envs) if m.kind == "blend" else None
 
     @classmethod
     def from_design(cls, env: Any, design: Any, **kw: Any) -> LoopController:
@@ -271,18 +355,28 @@ class LoopController(Controller):
         d = design if isinstance(design, dict) else design.to_dict()
         c = (d["controller"]["num"], d["controller"]["den"])
         f = (d["prefilter"]["num"], d["prefilter"]["den"])
+        kw.setdefault("measurement", d.get("measurement"))
+        kw.setdefault("reference", d.get("reference", "task"))
         return cls.for_env(env, c=c, f=f, name=d.get("name", "QFT"), **kw)  # type: ignore[return-value]
+
+    def measured_speed(self, obs: np.ndarray) -> np.ndarray:
+        """The wheel speed the loop closes on [rad/s]."""
+        w = self.col(obs, "wheel_speed")
+        return w if self.blend is None else self.blend.step(w, self.col(obs, "accel"))
 
     def reset(self, obs: np.ndarray, mask: np.ndarray | None = None) -> None:
         m = self._rows(mask)
         self.ref.reset(m, obs)
-        self.f.reset(m, self.ref.step(obs) if self.family != "TipIn" else self.col(obs, "wheel_speed"))
+        task_speed = self.family != "TipIn" and self.ref.kind == "task"
+        self.f.reset(m, self.ref.step(obs) if task_speed else self.col(obs, "wheel_speed"))
         self.c.state[m] = 0.0
+        if self.blend is not None:
+            self.blend.reset(m, self.col(obs, "wheel_speed"), self.col(obs, "accel"))
 
     def torque(self, obs: np.ndarray) -> np.ndarray:
         demand = self.col(obs, "demand")
         target = self.f.step(self.ref.step(obs))
-        return demand + self.c.step(target - self.col(obs, "wheel_speed"))
+        return demand + self.c.step(target - self.measured_speed(obs))
 
 
 def _dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -302,7 +396,7 @@ class LQG(Controller):
 
     name = "LQG"
     #: Tuned (weight on relative motion [(N·m)² per (rad/s)²], process noise std [N·m]) per family.
-    GAINS = {"TipIn": (5.0e3, 30.0), "SpeedTracking": (2.0e3, 30.0)}
+    GAINS = {"TipIn": (5.0e3, 30.0), "SpeedTracking": (1.0e3, 30.0)}
 
     def __init__(
         self, spec: dict[str, Any], num_envs: int, gains: tuple[float, float] | None = None, **kw: Any

@@ -41,7 +41,7 @@ def residual_torque(obs: np.ndarray, actions: np.ndarray, spec: dict[str, Any], 
     N·m on the driver's demand (``residual``: the agent starts from the pass-through baseline,
     which the off-policy learners' random exploration otherwise never finds)."""
     names = list(spec["observation"]["names"])
-    lo, hi = (float(v) for v in spec.get("torque_limits", (-100.0, 400.0)))
+    lo, hi = (float(v) for v in spec["action"]["torque_limits"])
     demand = np.asarray(obs, dtype=float)[:, names.index("demand")]
     te = demand + scale * np.clip(np.asarray(actions, dtype=float).reshape(len(demand)), -1.0, 1.0)
     return np.clip(2.0 * (te - lo) / (hi - lo) - 1.0, -1.0, 1.0).astype(np.float32).reshape(-1, 1)

@@ -4,7 +4,8 @@ that also beat ``PassThrough`` on the robust variant of the task (randomised pla
 delay and lag): a high-gain derivative tuned on the nominal plant alone goes unstable there.
 
 ``python -m driveline_agents.tune [--task TipIn-v0] [--envs 32]`` prints the best gains of each
-controller; the constants in ``driveline_agents.controllers`` are its output for each family.
+controller; the constants in ``driveline_agents.controllers`` are its output for each family (for
+SpeedTracking on ``SpeedTracking-v1``, the latest driver).
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ GRIDS: dict[str, dict[str, list[tuple[float, ...]]]] = {
         "TipIn": [
             (kp, ki, kd, tau) for kp, ki, kd, tau in itertools.product([1, 5, 10], [1, 5], [5, 8, 12, 20], [0.02, 0.05])
         ],
-        # The driver model already applies 100 N·m per m/s of speed error, enough to excite the
-        # shuffle: the correction's P gain may be negative (net P gain 100 + Kp).
+        # The driver's demand already closes a slow speed loop through its pedal; the correction
+        # acts on the engine directly, so its P gain may be negative as well as positive.
         "SpeedTracking": [
-            (kp, ki, kd, 0.05) for kp, ki, kd in itertools.product([-95, -90, -80, -60], [0.3, 1, 5], [-5, -2, -0.5])
+            (kp, ki, kd, 0.05) for kp, ki, kd in itertools.product([-20, -5, 5, 20], [0.3, 1, 5], [-5, -2, 2, 5])
         ],
     },
     "SurgeDamping": {
@@ -44,7 +45,7 @@ def search(name: str, task: str, envs: int = 32, seed: int = 0) -> list[tuple[fl
     """(mean nominal reward, gains) for the grid points of controller ``name`` on ``task`` that beat
     ``PassThrough`` on the robust variant, best first."""
     family = "TipIn" if task.startswith("TipIn") else "SpeedTracking"
-    robust = f"{family}Robust-v0"
+    robust = task.replace(f"{family}-", f"{family}Robust-")
     floor = evaluate(PassThrough.for_env, robust, envs, seed).reward
     cls = _CLASSES[name]
     out = []
