@@ -66,6 +66,32 @@ def vector_rate(n: int, t: float, threads: int | None = None, **options) -> floa
         venv.close()
 
 
+def rollout_rate(sources: int, lanes: int, horizon: int, t: float, fork: bool) -> float:
+    """env-steps/s of a sampling planner's inner loop on TipIn-v0: each cycle forks ``sources``
+    instances of a real env into ``lanes`` lanes each (``fork``) and steps the planner batch
+    ``horizon`` times, then steps the real env once; without ``fork`` the same loop without it
+    (plain stepping of the same batch)."""
+    real = driveline_env.DrivelineVectorEnv("TipIn-v0", sources)
+    plan = driveline_env.DrivelineVectorEnv("TipIn-v0", sources * lanes)
+    real.reset(seed=0)
+    plan.reset(seed=1)
+    index = np.repeat(np.arange(sources), lanes)
+    acts, real_acts = random_actions(sources * lanes), random_actions(sources)
+
+    def cycle(k: int) -> None:
+        if fork:
+            plan.fork(index, source=real)
+        for h in range(horizon):
+            plan.step(acts[(k + h) % 32])
+        real.step(real_acts[k % 32])
+
+    try:
+        return rate(cycle, sources * lanes * horizon, t)
+    finally:
+        real.close()
+        plan.close()
+
+
 def numpy_rate(n: int, t: float) -> float:
     base = NumpyDriveline(n)
     te = np.random.default_rng(0).uniform(-100, 400, (32, n))
@@ -272,6 +298,17 @@ def main() -> int:
         "—",
         "what any 2-thread figure can reach here",
         None,
+    )
+    # A sampling planner (driveline_agents.bound): 32 instances forked into 64 lanes each, 50-step
+    # rollouts; interleaved runs, the best of each.
+    runs = [(rollout_rate(32, 64, 50, t / 2, True), rollout_rate(32, 64, 50, t / 2, False)) for _ in range(3)]
+    forked, plain = max(r[0] for r in runs), max(r[1] for r in runs)
+    row(
+        "fork + rollout vs plain stepping, 32 × 64 lanes, 50-step rollouts",
+        f"{forked / plain:.0%}",
+        "≥ 50 %",
+        f"fork + rollout {forked / 1e6:.2f} M steps/s, plain {plain / 1e6:.2f} M",
+        forked / plain >= 0.5,
     )
     single = gym.make("driveline_env/TipIn-v0")
     single.reset(seed=0)
