@@ -1,7 +1,7 @@
 # The two commands of the README:
 #   make benchmark   build everything needed and run the main job (writes results/: the paper's
-#                    Figs. 3-5, the compensator study, the identified templates and Fig. 9, and the
-#                    controller benchmark)
+#                    Figs. 3-5, the compensator study, the identified templates and Fig. 9, the
+#                    SpeedTracking driver's margins, and the controller benchmark)
 #   make test        every test (Rust and Python) plus the lints
 # Both are idempotent: the project-local .venv and the cargo build are reused when up to date.
 
@@ -14,7 +14,7 @@ STAMPS := .stamps
 BIN := target/release/driveline
 RESULTS := results
 
-.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc bench-perf bench-ray designs train fuzz clean
+.PHONY: benchmark test build lint rust-test py-test accuracy bench-rust bench-env bench-grpc bench-perf bench-ray bound designs train fuzz clean
 
 benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	@mkdir -p $(RESULTS)
@@ -22,7 +22,9 @@ benchmark: build $(STAMPS)/venv $(STAMPS)/py_env
 	$(BIN) compensator --out $(RESULTS)
 	$(BIN) identify --out $(RESULTS)
 	$(PY) -m driveline_agents.paper_figures $(RESULTS)
+	$(PY) -m driveline_agents.driver --out $(RESULTS)
 	$(PY) -m driveline_agents.benchmark --out $(RESULTS)
+	test ! -f $(RESULTS)/bound.json || $(PY) -m driveline_agents.bound --markdown-only --out $(RESULTS)
 
 test: build $(STAMPS)/venv $(STAMPS)/py_env lint rust-test py-test
 
@@ -101,10 +103,25 @@ train: build $(STAMPS)/py_env
 	$(PY) -m driveline_agents.train --task TipIn-v0 --algo td3 --timesteps 100000 --residual 50 \
 		--hp gradient_steps=2 --hp action_noise=0.2 --out agents/models
 
-# The committed QFT designs (agents/designs): the plant alone and the plant behind the compensator.
+# The achievable bound (MPPI on the true plant, driveline_agents.bound; about 10 min with its
+# convergence runs): results/bound.json, the cache from which make benchmark adds its row and the
+# normalised score.
+bound: build $(STAMPS)/py_env
+	$(PY) -m driveline_agents.bound --out $(RESULTS)
+
+# The committed QFT designs (agents/designs): the plant alone and the plant behind the compensator,
+# on the nominal task and over the robust tasks' own families (about 2 min each); then the binding
+# comparison of the two robust template sets (results/qft_binding.md, about 2 min) and the
+# templates over the robust family with and without the compensator (results/templates_robust.md).
 designs: build $(STAMPS)/py_env
 	$(PY) -m driveline_agents.qft design --task TipIn-v0 --out agents/designs
 	$(PY) -m driveline_agents.qft design --task TipIn-v0 --compensator --out agents/designs
+	$(PY) -m driveline_agents.qft design --task TipInRobust-v0 --out agents/designs
+	$(PY) -m driveline_agents.qft design --task TipInRobust-v0 --compensator --out agents/designs
+	$(PY) -m driveline_agents.qft design --task SpeedTrackingRobust-v1 --out agents/designs
+	$(PY) -m driveline_agents.qft design --task SpeedTrackingRobust-v1 --compensator --out agents/designs
+	$(PY) -m driveline_agents.qft binding --task TipInRobust-v0 --out $(RESULTS)
+	$(PY) -m driveline_agents.robust_templates --task TipInRobust-v0 --out $(RESULTS)
 
 accuracy:
 	cargo run --release -p driveline --example accuracy_table

@@ -19,9 +19,9 @@ CARDS = sorted((ROOT / "agents" / "models").glob("*/card.json"))
 
 def test_reduced_suite_end_to_end(tmp_path: Path, server: str) -> None:
     names = ["PassThrough", "PID", "QFT"]
-    res = benchmark.run(["TipIn-v0", "SpeedTracking-v0"], names, episodes=3, backend=None, progress=False)
+    res = benchmark.run(["TipIn-v0", "SpeedTracking-v1"], names, episodes=3, backend=None, progress=False)
     assert {(r["controller"], r["task"], r["compensator"]) for r in res} == {
-        (n, t, c) for n in names for t in ("TipIn-v0", "SpeedTracking-v0") for c in (False, True)
+        (n, t, c) for n in names for t in ("TipIn-v0", "SpeedTracking-v1") for c in (False, True)
     }
     for r in res:
         assert r["scenarios"] == 3 + len(benchmark.NAMED[benchmark.family(r["task"])])
@@ -69,3 +69,23 @@ def test_committed_agents_reproduce_their_cards(card: Path) -> None:
 
     base = evaluate(PassThrough.for_env, c["task"], ev["episodes"], seed=ev["seed"], **c["options"])
     assert s.reward > base.reward
+
+
+def test_designs_run_on_their_family_and_mpc_reports_its_step_time(tmp_path: Path) -> None:
+    cells = benchmark.cells(["TipIn-v0", "SpeedTracking-v1"], ["QFT", "QFT-robust", "QFT-robust-ST", "MPC"])
+    tasks = {name: {t for n, t, _ in cells if n == name} for name in ("QFT", "QFT-robust", "QFT-robust-ST", "MPC")}
+    assert tasks == {
+        "QFT": {"TipIn-v0", "SpeedTracking-v1"},
+        "QFT-robust": {"TipIn-v0"},
+        "QFT-robust-ST": {"SpeedTracking-v1"},
+        "MPC": {"TipIn-v0", "SpeedTracking-v1"},
+    }
+    res = benchmark.run(["TipIn-v0"], ["MPC", "PID"], episodes=2, backend=None, progress=False)
+    timed = {r["controller"]: r["solve_time"] for r in res}
+    assert timed["PID"] is None
+    t = timed["MPC"]
+    # One time per control step of the batch (its instances share the solve).
+    assert t["batch"]["steps"] == 500 and t["single"]["steps"] == 500 * len(benchmark.NAMED["TipIn"])
+    assert 0 < t["single"]["median"] <= t["single"]["p99"]
+    benchmark.write(res, tmp_path)
+    assert "## Time of a control step" in (tmp_path / "benchmark.md").read_text()

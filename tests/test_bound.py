@@ -91,7 +91,7 @@ def test_the_benchmark_adds_the_bound_row(tmp_path: Path) -> None:
     pt, pt_comp, b = rows
     # The cache's PassThrough is the benchmark's, episode by episode: the scores pair them.
     assert b["suite"]["passthrough"] == pt["rewards"]
-    assert pt["score"] == 0.0 and b["score"] == pytest.approx(1.0)
+    assert pt["score"] == pytest.approx(0.0, abs=1e-12) and b["score"] == pytest.approx(1.0)
     assert np.isfinite(pt_comp["score"])
     benchmark.write(rows, tmp_path)
     md = (tmp_path / "benchmark.md").read_text()
@@ -105,3 +105,16 @@ def test_the_benchmark_adds_the_bound_row(tmp_path: Path) -> None:
     out = tmp_path / "cmd"
     benchmark.main(["--tasks", "TipIn-v0", "--controllers", "PassThrough", "--out", str(out), "--bound", str(CACHE)])
     assert f"| {bound.NAME} | off |" in (out / "benchmark.md").read_text()
+
+
+def test_the_normalised_score_takes_the_suite_means_and_each_named_case() -> None:
+    # Two random episodes (PassThrough mean -10, bound mean -2) and one named case (-100 → -20).
+    pt, b = [-12.0, -8.0, -100.0], [-2.0, -2.0, -20.0]
+    assert benchmark.normalised(pt, pt, b, 1) == pytest.approx((-1 / 4 + 1 / 4 + 0.0) / 3)
+    assert benchmark.normalised(b, pt, b, 1) == pytest.approx(1.0)
+    # A calm random episode (bound = PassThrough there) does not make the ratio blow up.
+    assert benchmark.normalised([-6.0, -1.0, -60.0], [-10.0, -1.0, -100.0], [-2.0, -1.0, -20.0], 1) == pytest.approx(
+        ((-6 + 5.5) / 4 + (-1 + 5.5) / 4 + 0.5) / 3
+    )
+    with pytest.raises(ValueError, match="same episodes"):
+        benchmark.normalised([1.0], [1.0, 2.0], [1.0, 2.0], 0)

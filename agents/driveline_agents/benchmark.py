@@ -5,9 +5,12 @@ per task, with and without the compensator, scored on ride quality and tracking.
 [--backend grpc://...] [--ray [ADDRESS]] [--out results]`` writes ``benchmark.md`` (tables, best per
 column in bold), ``benchmark.csv``, ``benchmark.json`` and PNGs (tip-in responses of every
 controller on one axis; jerk vs tracking trade-off). Suite per task: ``seeds`` blocks of
-``episodes`` random scenarios (seeds 0, 1, ...) plus named cases (TipIn: the paper's 50/100/400
+``episodes`` random scenarios (seeds ``SUITE_SEED``, ``SUITE_SEED + 1``, ...: held out from the
+controllers' tuning, which uses seeds below 10 000) plus named cases (TipIn: the paper's 50/100/400
 N·m step tip-ins from rest, a tip-out and a coast → drive lash crossing; SpeedTracking: a
-stop-and-go cycle), each run batched through one ``DrivelineVectorEnv``.
+stop-and-go cycle), each run batched through one ``DrivelineVectorEnv``. Controllers that time
+their steps (the MPCs) also report the time of a control step, per instance of the batch of random
+episodes and alone (the named cases run one instance at a time).
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ import numpy as np
 from driveline_agents import cli, metrics
 from driveline_env import DrivelineVectorEnv
 
+#: The first seed of the random scenarios (tuning uses seeds below it).
+SUITE_SEED = 10_000
+#: The tasks of the benchmark: each family's latest version, nominal and robust.
+TASKS = ("TipIn-v0", "TipInRobust-v0", "SpeedTracking-v1", "SpeedTrackingRobust-v1")
 #: A step tip-in: the pedal filter fast enough to be a step at the 10 ms control period.
 STEP = {"zeta": 1.0, "omega_n": 60.0}
 NAMED: dict[str, dict[str, dict[str, Any]]] = {
@@ -56,8 +63,10 @@ METRICS = (
     "overshoot",
     "rms_torque_rate",
 )
-#: Higher is better only for the reward.
-HIGHER_IS_BETTER = {"reward"}
+#: Higher is better only for the reward (and the normalised score).
+HIGHER_IS_BETTER = {"reward", "score"}
+#: The achievable bound's row (``driveline_agents.bound``): the tables' reference, never their best.
+BOUND = "Bound (MPPI, true plant)"
 
 
 def family(task: str) -> str:
@@ -78,14 +87,22 @@ class Episode:
     track_error_sq: np.ndarray
 
 
-def run_batch(make: Callable[[DrivelineVectorEnv], Any], task: str, n: int, seed: int, **opts: Any) -> list[Episode]:
-    """``n`` episodes (one per instance) of ``task``; returns their traces."""
+def run_batch(
+    make: Callable[[DrivelineVectorEnv], Any],
+    task: str,
+    n: int,
+    seed: int,
+    timings: list[float] | None = None,
+    **opts: Any,
+) -> list[Episode]:
+    """``n`` episodes (one per instance) of ``task``; returns their traces. A controller that times
+    its steps (``solve_times``, seconds per instance-step) adds them to ``timings``."""
     venv = DrivelineVectorEnv(task, n, **opts)
     try:
         ctrl = make(venv)
         obs, _ = venv.reset(seed=seed)
         ctrl.reset(obs)
-        lo, hi = venv.spec_dict.get("torque_limits", (-100.0, 400.0))
+        lo, hi = venv.spec_dict["action"]["torque_limits"]
         rows: dict[str, list[np.ndarray]] = {
             k: [] for k in ("accel", "reference", "jerk_rms_sq", "jerk_peak", "cmd", "track")
         }
@@ -105,6 +122,8 @@ def run_batch(make: Callable[[DrivelineVectorEnv], Any], task: str, n: int, seed
             rows["cmd"].append(lo + (np.clip(a[:, 0], -1, 1) + 1) * 0.5 * (hi - lo))
             rows["track"].append(info["track_error_sq"])
             done |= term | trunc
+        if timings is not None:
+            timings.extend(getattr(ctrl, "solve_times", ()))
         period = float(venv.spec_dict["control_period"])
     finally:
         venv.close()
@@ -157,10 +176,13 @@ def controllers(
     is bound to or None for all). A trained agent runs on its task's family (nominal and robust)
     with the compensator setting it was trained with."""
     from driveline_agents.evaluate import controller_factories
+    from driveline_agents.qft import Design
 
+    # A design made for one family's plant runs on that family's tasks only.
+    design_family = {d.name: d.family for d in map(Design.load, sorted(Path(designs).glob("*.json")))}
     out: dict[str, tuple[Callable, bool | None, str | None]] = {}
     for name, make in controller_factories(designs).items():
-        out[name] = (make, None, None)
+        out[name] = (make, None, design_family.get(name))
     for card in sorted(Path(models).glob("*/card.json")):
         from driveline_agents.train import load_agent
 
@@ -205,19 +227,21 @@ def run_cell(
     models: str = "agents/models",
 ) -> dict[str, Any]:
     """One cell: seed block ``block`` of a (controller, task, compensator) suite, i.e. the random
-    scenarios seeded ``block * episodes`` … ``(block + 1) * episodes - 1``, plus the named cases
-    in block 0. A pure function of its arguments (every episode is seeded), so any process, local
+    scenarios seeded ``SUITE_SEED + block * episodes`` … ``SUITE_SEED + (block + 1) * episodes - 1``,
+    plus the named cases in block 0. A pure function of its arguments (every episode is seeded), so any process, local
     or on a Ray worker, gives the same numbers; ``combine`` pools the blocks."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         make = _table(designs, models)[name][0]
         fam = family(task)
         opts: dict[str, Any] = {"compensator": comp, "backend": backend}
-        eps = run_batch(make, task, episodes, block * episodes, **opts)
+        batch_times: list[float] = []
+        single_times: list[float] = []
+        eps = run_batch(make, task, episodes, SUITE_SEED + block * episodes, batch_times, **opts)
         named = []
         if block == 0:
             for case, scenario in NAMED[fam].items():
-                named += [(case, e) for e in run_batch(make, task, 1, 0, scenario=scenario, **opts)]
+                named += [(case, e) for e in run_batch(make, task, 1, 0, single_times, scenario=scenario, **opts)]
     period = 0.01
     trace = next(((e.t, e.accel, e.reference) for c, e in named if c == PLOT_CASE[fam]), None)
     return {
@@ -227,8 +251,22 @@ def run_cell(
         "block": block,
         "random": [score(e, fam, period) for e in eps],
         "named": {case: score(e, fam, period) for case, e in named},
+        "solve_time": _timing(batch_times, single_times, period),
         "_trace": None if trace is None else tuple(np.asarray(x) for x in trace),
     }
+
+
+def _timing(batch: list[float], single: list[float], period: float) -> dict[str, Any] | None:
+    """Median and p99 of a control step's time per instance [s] in the batch of random episodes
+    and alone (the named cases), and whether the single instance's p99 fits the period."""
+    if not batch:
+        return None
+    out: dict[str, Any] = {}
+    for key, t in (("batch", batch), ("single", single)):
+        if t:
+            out[key] = {"median": float(np.median(t)), "p99": float(np.percentile(t, 99)), "steps": len(t)}
+    out["fits_period"] = bool(out.get("single", out["batch"])["p99"] < period)
+    return out
 
 
 def combine(parts: list[dict[str, Any]]) -> dict[str, Any]:
@@ -249,6 +287,9 @@ def combine(parts: list[dict[str, Any]]) -> dict[str, Any]:
         "mean": {m: stat(np.nanmean, m) for m in METRICS},
         "std": {m: stat(np.nanstd, m) for m in METRICS},
         "named": first["named"],
+        "solve_time": first.get("solve_time"),
+        # Per scenario, random then named: the normalised score pairs them episode by episode.
+        "rewards": [float(r["reward"]) for r in rows],
         # The trace the response plot shows (left out of the JSON).
         "_trace": first["_trace"],
     }
@@ -352,6 +393,96 @@ def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:
     return paths
 
 
+def load_bound(path: Path) -> dict[str, dict[str, Any]]:
+    """The achievable bound's row per task from its cache (``python -m driveline_agents.bound``,
+    too slow to recompute in every benchmark run), in ``combine``'s form; empty if absent."""
+    return load_bound_data(json.loads(path.read_text())) if path.exists() else {}
+
+
+def load_bound_data(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """``load_bound`` of the cache's parsed JSON."""
+    rows = {}
+    for cell in data["cells"]:
+        tr = cell.get("trace")
+        trace = None
+        if tr is not None:
+            t = tr["period"] * np.arange(1, len(tr["accel"]) + 1)
+            trace = (t, np.asarray(tr["accel"]), np.asarray(tr["reference"]))
+        row = combine([{**cell, "_trace": trace}])
+        row["suite"] = {"first_seed": cell["first_seed"], "passthrough": cell["passthrough"]}
+        rows[cell["task"]] = row
+    return rows
+
+
+def add_bound(results: list[dict[str, Any]], bound: dict[str, dict[str, Any]], episodes: int) -> list[dict[str, Any]]:
+    """``results`` with the bound's row after each task's rows where the cache has the run's suite
+    (``episodes`` random scenarios from ``SUITE_SEED`` and the same named cases: the scores pair
+    episodes), and every row's normalised score where the task has the bound."""
+    out: list[dict[str, Any]] = []
+    for task in dict.fromkeys(r["task"] for r in results):
+        rows = [r for r in results if r["task"] == task]
+        b = bound.get(task)
+        if b is not None and (
+            b["suite"]["first_seed"] != SUITE_SEED
+            or b["scenarios"] != rows[0]["scenarios"]
+            or set(b["named"]) != set(rows[0]["named"])
+        ):
+            warnings.warn(
+                f"{task}: the cached bound is of another suite ({b['scenarios']} scenarios); left out", stacklevel=2
+            )
+            b = None
+        if b is not None:
+            rows = [*rows, b]
+            for r in rows:
+                r["score"] = normalised(r["rewards"], b["suite"]["passthrough"], b["rewards"], len(b["named"]))
+        out += rows
+    return out
+
+
+def normalised(rewards: list[float], passthrough: list[float], bound: list[float], named: int) -> float:
+    """The normalised score, averaged over the suite: each episode's ``(r − P) / (B − P)`` with
+    ``P`` and ``B`` PassThrough's and the bound's references (0 = PassThrough, 1 = the bound).
+    Rewards run random episodes then the ``named`` cases, paired with ``passthrough`` and
+    ``bound`` by seed and case. The references are per task for the random episodes (their means
+    over the suite, as Atari's human-normalised score takes one reference per game) and per case
+    for each named one: per random episode they would be ill-posed, as a calm episode leaves
+    nothing to gain (TipIn-v0's suite has two with |B − P| < 0.01, where any controller's ratio is
+    noise)."""
+    r, p, b = (np.asarray(x, dtype=float) for x in (rewards, passthrough, bound))
+    if not r.shape == p.shape == b.shape:
+        raise ValueError(f"scores need the same episodes: {len(r)}, {len(p)} and {len(b)} rewards")
+    k = len(r) - named
+    p_ref = np.concatenate([np.full(k, p[:k].mean()), p[k:]])
+    b_ref = np.concatenate([np.full(k, b[:k].mean()), b[k:]])
+    return float(np.mean((r - p_ref) / (b_ref - p_ref)))
+
+
+def summary(results: list[dict[str, Any]]) -> list[str]:
+    """The summary table (markdown lines): each controller's mean episode reward per task, without /
+    with the compensator, the best of each task in bold (the README quotes it)."""
+    tasks = list(dict.fromkeys(r["task"] for r in results))
+    cell_names = {r["controller"] for r in results}
+    cell = {(r["controller"], r["task"], r["compensator"]): r["mean"]["reward"] for r in results}
+    best = {t: max(v for (n, tt, _), v in cell.items() if tt == t and n != BOUND) for t in tasks}
+
+    def fmt(name: str, task: str, comp: bool) -> str:
+        v = cell.get((name, task, comp))
+        if v is None:
+            return "—"
+        return f"**{v:.3g}**" if v == best[task] else f"{v:.3g}"
+
+    lines = [
+        "Mean episode reward over each task's suite (higher is better), without / with the compensator; "
+        "the best of each task in bold"
+        + (f" (the {BOUND} row, the achievable reference, apart).\n" if BOUND in cell_names else ".\n"),
+        "| controller | " + " | ".join(tasks) + " |",
+        "|---|" + "---|" * len(tasks),
+    ]
+    for name in dict.fromkeys(r["controller"] for r in results):
+        lines.append(f"| {name} | " + " | ".join(f"{fmt(name, t, False)} / {fmt(name, t, True)}" for t in tasks) + " |")
+    return lines
+
+
 def write(results: list[dict[str, Any]], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     plain = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
@@ -359,39 +490,77 @@ def write(results: list[dict[str, Any]], out: Path) -> None:
     with (out / "benchmark.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
-            ["controller", "task", "compensator", "scenarios"] + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")]
+            ["controller", "task", "compensator", "scenarios"]
+            + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")]
+            + ["normalised_score"]
         )
         for r in results:
             w.writerow(
                 [r["controller"], r["task"], r["compensator"], r["scenarios"]]
                 + [f"{r[s][m]:.6g}" for m in METRICS for s in ("mean", "std")]
+                + ["" if r.get("score") is None else f"{r['score']:.6g}"]
             )
-    lines = ["# Benchmark\n", "Mean ± std over each task's suite; best per column in **bold**.\n"]
+    lines = ["# Benchmark\n", *summary(results), "\nMean ± std over each task's suite; best per column in **bold**.\n"]
+    if any(r["controller"] == BOUND for r in results):
+        lines.append(
+            f"{BOUND}: the achievable reference (`python -m driveline_agents.bound`, cached in bound.json), "
+            "not a controller: it is left out of the bold. score: the normalised score, per episode "
+            "(r − P) / (B − P) averaged over the suite, with P and B PassThrough's and the bound's mean "
+            "reward over the random episodes (for a named case: on the case) (0 = PassThrough "
+            "without the compensator, 1 = the bound).\n"
+        )
     for task in dict.fromkeys(r["task"] for r in results):
         rows = [r for r in results if r["task"] == task]
+        scored = any(r.get("score") is not None for r in rows)
+        cols = ["reward", *(["score"] if scored else []), *METRICS[1:]]
         lines.append(f"\n## {task}\n")
-        lines.append("| controller | compensator | " + " | ".join(METRICS) + " |")
-        lines.append("|---|---|" + "---|" * len(METRICS))
+        lines.append("| controller | compensator | " + " | ".join(cols) + " |")
+        lines.append("|---|---|" + "---|" * len(cols))
+
+        def value(r: dict[str, Any], m: str) -> tuple[float, str]:
+            if m == "score":
+                v = r.get("score")
+                # + 0.0 after rounding: PassThrough's score is 0 up to rounding, shown without a sign.
+                return (float("nan"), "—") if v is None else (v, f"{round(v, 3) + 0.0:.3f}")
+            v, s = r["mean"][m], r["std"][m]
+            return v, ("—" if not np.isfinite(v) else f"{v:.3g} ± {s:.2g}")
+
         best = {}
-        for m in METRICS:
-            vals = [r["mean"][m] for r in rows if np.isfinite(r["mean"][m])]
+        for m in cols:
+            vals = [v for r in rows if r["controller"] != BOUND for v, _ in [value(r, m)] if np.isfinite(v)]
             if vals:
                 best[m] = max(vals) if m in HIGHER_IS_BETTER else min(vals)
         for r in rows:
             cells = []
-            for m in METRICS:
-                v, s = r["mean"][m], r["std"][m]
-                txt = "—" if not np.isfinite(v) else f"{v:.3g} ± {s:.2g}"
-                cells.append(f"**{txt}**" if m in best and v == best[m] else txt)
+            for m in cols:
+                v, txt = value(r, m)
+                cells.append(f"**{txt}**" if r["controller"] != BOUND and m in best and v == best[m] else txt)
             lines.append(f"| {r['controller']} | {'on' if r['compensator'] else 'off'} | " + " | ".join(cells) + " |")
+    timed = [r for r in results if r.get("solve_time")]
+    if timed:
+        lines += [
+            "\n## Time of a control step\n",
+            "Per instance: in the batch of random episodes (the solver's work spread over the batch) and "
+            "alone (the named cases, one instance per env); fits: the single instance's p99 within the "
+            "10 ms control period.\n",
+            "| controller | task | compensator | batch median [ms] | batch p99 [ms] | single median [ms] "
+            "| single p99 [ms] | fits 10 ms |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in timed:
+            t = r["solve_time"]
+            b, one = t["batch"], t.get("single", {"median": float("nan"), "p99": float("nan")})
+            lines.append(
+                f"| {r['controller']} | {r['task']} | {'on' if r['compensator'] else 'off'} | "
+                f"{1e3 * b['median']:.3f} | {1e3 * b['p99']:.3f} | {1e3 * one['median']:.3f} | "
+                f"{1e3 * one['p99']:.3f} | {'yes' if t['fits_period'] else 'no'} |"
+            )
     (out / "benchmark.md").write_text("\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m driveline_agents.benchmark", description=__doc__.split("\n\n")[0])
-    ap.add_argument(
-        "--tasks", nargs="+", default=["TipIn-v0", "TipInRobust-v0", "SpeedTracking-v0", "SpeedTrackingRobust-v0"]
-    )
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS))
     ap.add_argument("--controllers", nargs="+", default=None)
     ap.add_argument("--episodes", type=cli.count(1), default=32, help="random scenarios per seed block")
     ap.add_argument(
@@ -400,6 +569,12 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     ap.add_argument("--backend", default=None)
     ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument(
+        "--bound", type=Path, default=Path("results/bound.json"), metavar="PATH",
+        help="the achievable bound's cache (python -m driveline_agents.bound): its row and the normalised "
+        "score join every task's table if the file exists and has the run's suite",
+    )  # fmt: skip
+    ap.add_argument("--no-bound", dest="bound", action="store_const", const=None, help="leave the bound out")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument(
         "--ray",
@@ -414,6 +589,8 @@ def main(argv: list[str] | None = None) -> int:
     results = run(
         a.tasks, a.controllers, a.episodes, a.backend, progress=not a.no_progress, ray_address=a.ray, seeds=a.seeds
     )
+    if a.bound is not None:
+        results = add_bound(results, load_bound(a.bound), a.episodes * a.seeds)
     write(results, a.out)
     pngs = plot(results, a.out)
     print(f"wrote {a.out}/benchmark.md, .csv, .json and {len(pngs)} PNGs")
