@@ -91,12 +91,14 @@ def test_the_benchmark_adds_the_bound_row(tmp_path: Path) -> None:
     pt, pt_comp, b = rows
     # The cache's PassThrough is the benchmark's, episode by episode: the scores pair them.
     assert b["suite"]["passthrough"] == pt["rewards"]
-    assert pt["score"] == pytest.approx(0.0, abs=1e-12) and b["score"] == pytest.approx(1.0)
-    assert np.isfinite(pt_comp["score"])
+    np.testing.assert_allclose(pt["scores"], 0.0)
+    gap = np.subtract(b["rewards"], pt["rewards"])
+    np.testing.assert_allclose(np.array(b["scores"])[gap >= benchmark.GAP_FLOOR * np.median(gap)], 1.0)
+    assert np.isfinite(pt_comp["scores"]).all()
     benchmark.write(rows, tmp_path)
     md = (tmp_path / "benchmark.md").read_text()
-    assert f"| {bound.NAME} | off |" in md and "| controller | compensator | reward | score |" in md
-    assert f"| {bound.NAME} | {b['mean']['reward']:.3g} / — |" in md
+    assert f"| {bound.NAME} | off |" in md and "| controller | compensator | reward (IQM) | score (IQM) |" in md
+    assert f"| {bound.NAME} | {b['iqm']['reward'][0]:.3g} / — |" in md
     # Another suite (3 random episodes) leaves the row out.
     few = benchmark.run(["TipIn-v0"], ["PassThrough"], episodes=3, backend=None, progress=False)
     with pytest.warns(UserWarning, match="another suite"):
@@ -107,14 +109,12 @@ def test_the_benchmark_adds_the_bound_row(tmp_path: Path) -> None:
     assert f"| {bound.NAME} | off |" in (out / "benchmark.md").read_text()
 
 
-def test_the_normalised_score_takes_the_suite_means_and_each_named_case() -> None:
-    # Two random episodes (PassThrough mean -10, bound mean -2) and one named case (-100 → -20).
-    pt, b = [-12.0, -8.0, -100.0], [-2.0, -2.0, -20.0]
-    assert benchmark.normalised(pt, pt, b, 1) == pytest.approx((-1 / 4 + 1 / 4 + 0.0) / 3)
-    assert benchmark.normalised(b, pt, b, 1) == pytest.approx(1.0)
-    # A calm random episode (bound = PassThrough there) does not make the ratio blow up.
-    assert benchmark.normalised([-6.0, -1.0, -60.0], [-10.0, -1.0, -100.0], [-2.0, -1.0, -20.0], 1) == pytest.approx(
-        ((-6 + 5.5) / 4 + (-1 + 5.5) / 4 + 0.5) / 3
-    )
+def test_the_normalised_score_is_per_episode_with_a_floored_gap() -> None:
+    pt, b = np.array([-12.0, -8.0, -100.0, -10.0]), np.array([-2.0, -4.0, -20.0, -10.0 + 1e-6])
+    np.testing.assert_allclose(benchmark.normalised(pt, pt, b), 0.0)
+    np.testing.assert_allclose(benchmark.normalised(b[:3], pt[:3], b[:3]), 1.0)
+    # Gaps 10, 4, 80, 1e-6: median 7, the calm last episode's gap floored at 0.07.
+    got = benchmark.normalised([-7.0, -6.0, -60.0, -9.93], pt, b)
+    np.testing.assert_allclose(got, [0.5, 0.5, 0.5, 1.0])
     with pytest.raises(ValueError, match="same episodes"):
-        benchmark.normalised([1.0], [1.0, 2.0], [1.0, 2.0], 0)
+        benchmark.normalised([1.0], [1.0, 2.0], [1.0, 2.0])

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from driveline_agents import cli, metrics
+from driveline_agents import cli, metrics, stats
 from driveline_env import DrivelineVectorEnv
 
 #: The first seed of the random scenarios (tuning uses seeds below it).
@@ -279,6 +279,12 @@ def combine(parts: list[dict[str, Any]]) -> dict[str, Any]:
     def stat(f: Callable[[list[float]], float], m: str) -> float:
         return float(f([r[m] for r in rows])) if any(np.isfinite(r[m]) for r in rows) else float("nan")
 
+    random = [r for p in parts for r in p["random"]]
+
+    def iqm(m: str) -> float:
+        v = [r[m] for r in random if np.isfinite(r[m])]
+        return stats.iqm(v) if v else float("nan")
+
     out = {
         "controller": first["controller"],
         "task": first["task"],
@@ -286,6 +292,8 @@ def combine(parts: list[dict[str, Any]]) -> dict[str, Any]:
         "scenarios": len(rows),
         "mean": {m: stat(np.nanmean, m) for m in METRICS},
         "std": {m: stat(np.nanstd, m) for m in METRICS},
+        # Over the random episodes only (the named cases have their own table).
+        "iqm_metrics": {m: iqm(m) for m in METRICS},
         "named": first["named"],
         "solve_time": first.get("solve_time"),
         # Per scenario, random then named: the normalised score pairs them episode by episode.
@@ -390,7 +398,35 @@ def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:
         fig.savefig(p)
         plt.close(fig)
         paths.append(p)
+        scored = [r for r in rows if "scores" in r and r["controller"] != BOUND]
+        if scored:
+            paths.append(_profile_plot(plt, task, scored, out))
     return paths
+
+
+def _profile_plot(plt: Any, task: str, rows: list[dict[str, Any]], out: Path) -> Path:
+    """The task's performance profiles (rliable's): per controller, at its better compensator setting
+    by IQM score, the fraction of random episodes whose normalised score exceeds τ."""
+    best: dict[str, dict[str, Any]] = {}
+    for r in rows:
+        if r["controller"] not in best or r["iqm"]["score"][0] > best[r["controller"]]["iqm"]["score"][0]:
+            best[r["controller"]] = r
+    taus = np.linspace(-1.0, 1.2, 221)
+    prof = stats.profiles({_row(r): _random(r, "scores") for r in best.values()}, taus)
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for i, (name, y) in enumerate(sorted(prof.items(), key=lambda kv: -kv[1].sum())):
+        # Ten colours, then the same ten dashed.
+        ax.plot(taus, y, lw=1.1, ls="-" if i < 10 else "--", label=name)
+    ax.set_xlabel("normalised score τ (0 = PassThrough, 1 = bound)")
+    ax.set_ylabel("fraction of episodes with score > τ")
+    ax.set_title(f"{task}: performance profiles ({len(_random(rows[0], 'scores'))} random episodes)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    p = out / f"benchmark_{task.split('-')[0].lower()}_profile.png"
+    fig.savefig(p)
+    plt.close(fig)
+    return p
 
 
 def load_bound(path: Path) -> dict[str, dict[str, Any]]:
@@ -434,35 +470,78 @@ def add_bound(results: list[dict[str, Any]], bound: dict[str, dict[str, Any]], e
         if b is not None:
             rows = [*rows, b]
             for r in rows:
-                r["score"] = normalised(r["rewards"], b["suite"]["passthrough"], b["rewards"], len(b["named"]))
+                r["scores"] = [float(x) for x in normalised(r["rewards"], b["suite"]["passthrough"], b["rewards"])]
         out += rows
     return out
 
 
-def normalised(rewards: list[float], passthrough: list[float], bound: list[float], named: int) -> float:
-    """The normalised score, averaged over the suite: each episode's ``(r − P) / (B − P)`` with
-    ``P`` and ``B`` PassThrough's and the bound's references (0 = PassThrough, 1 = the bound).
-    Rewards run random episodes then the ``named`` cases, paired with ``passthrough`` and
-    ``bound`` by seed and case. The references are per task for the random episodes (their means
-    over the suite, as Atari's human-normalised score takes one reference per game) and per case
-    for each named one: per random episode they would be ill-posed, as a calm episode leaves
-    nothing to gain (TipIn-v0's suite has two with |B − P| < 0.01, where any controller's ratio is
-    noise)."""
+#: A random episode's PassThrough → bound gap is floored at this fraction of the suite's median gap.
+GAP_FLOOR = 0.01
+
+
+def normalised(rewards: Any, passthrough: Any, bound: Any) -> np.ndarray:
+    """The normalised score of each episode, ``(r − P) / (B − P)`` with ``P`` and ``B``
+    PassThrough's and the bound's rewards on the same episode (0 = PassThrough, 1 = the bound),
+    the three paired by seed and named case. On a calm episode the bound gains almost nothing
+    (TipIn-v0's suite has two episodes with |B − P| < 0.01, against a median of about 30), and
+    the ratio would be noise: the gap is floored at ``GAP_FLOOR`` of the median gap. Rows are
+    summarised by the IQM of their scores, which also trims such episodes."""
     r, p, b = (np.asarray(x, dtype=float) for x in (rewards, passthrough, bound))
     if not r.shape == p.shape == b.shape:
         raise ValueError(f"scores need the same episodes: {len(r)}, {len(p)} and {len(b)} rewards")
-    k = len(r) - named
-    p_ref = np.concatenate([np.full(k, p[:k].mean()), p[k:]])
-    b_ref = np.concatenate([np.full(k, b[:k].mean()), b[k:]])
-    return float(np.mean((r - p_ref) / (b_ref - p_ref)))
+    gap = b - p
+    return (r - p) / np.maximum(gap, GAP_FLOOR * np.median(gap))
+
+
+def agent_names(models: Path = Path("agents/models")) -> set[str]:
+    """The committed agents' row names (their cards'), without loading them."""
+    return {json.loads(c.read_text())["name"] for c in models.glob("*/card.json")}
+
+
+def _random(r: dict[str, Any], key: str) -> list[float]:
+    """A row's per-episode ``key`` (rewards or scores) of its random episodes only."""
+    v = r[key]
+    return v[: len(v) - len(r["named"])]
+
+
+def add_statistics(results: list[dict[str, Any]], agents: set[str]) -> list[dict[str, Any]]:
+    """Each row's IQM of the reward (and of the normalised score where the task has the bound)
+    over its random episodes with 95 % bootstrap intervals, and its probability of improvement
+    (on the normalised score where the task has the bound, else on the reward) over PassThrough
+    (without the compensator) and over the task's best classical row (by IQM reward; not an agent
+    in ``agents``, not the bound), as ``[estimate, lower, upper]``."""
+    for task in dict.fromkeys(r["task"] for r in results):
+        rows = [r for r in results if r["task"] == task]
+        for r in rows:
+            r["iqm"] = {"reward": list(stats.iqm_interval(_random(r, "rewards")))}
+            if "scores" in r:
+                r["iqm"]["score"] = list(stats.iqm_interval(_random(r, "scores")))
+        base = next((r for r in rows if r["controller"] == "PassThrough" and not r["compensator"]), None)
+        classical = [r for r in rows if r["controller"] not in agents and r["controller"] != BOUND]
+        best = max(classical, key=lambda r: r["iqm"]["reward"][0], default=None)
+        # On the normalised score where the task has the bound (as rliable does on Atari's): it
+        # takes each episode's difficulty out, which spreads the rewards over orders of magnitude.
+        key = "scores" if all("scores" in r for r in rows) else "rewards"
+        for r in rows:
+            imp = {}
+            for label, other in (("PassThrough", base), ("best_classical", best)):
+                if other is not None:
+                    p = stats.improvement(_random(r, key), _random(other, key))
+                    imp[label] = {"row": _row(other), "on": key[:-1], "p": list(p)}
+            r["improvement"] = imp
+    return results
+
+
+def _row(r: dict[str, Any]) -> str:
+    return f"{r['controller']} ({'on' if r['compensator'] else 'off'})"
 
 
 def summary(results: list[dict[str, Any]]) -> list[str]:
-    """The summary table (markdown lines): each controller's mean episode reward per task, without /
-    with the compensator, the best of each task in bold (the README quotes it)."""
+    """The summary table (markdown lines): each controller's IQM episode reward per task (random
+    episodes), without / with the compensator, the best of each task in bold (the README quotes it)."""
     tasks = list(dict.fromkeys(r["task"] for r in results))
     cell_names = {r["controller"] for r in results}
-    cell = {(r["controller"], r["task"], r["compensator"]): r["mean"]["reward"] for r in results}
+    cell = {(r["controller"], r["task"], r["compensator"]): r["iqm"]["reward"][0] for r in results}
     best = {t: max(v for (n, tt, _), v in cell.items() if tt == t and n != BOUND) for t in tasks}
 
     def fmt(name: str, task: str, comp: bool) -> str:
@@ -472,8 +551,8 @@ def summary(results: list[dict[str, Any]]) -> list[str]:
         return f"**{v:.3g}**" if v == best[task] else f"{v:.3g}"
 
     lines = [
-        "Mean episode reward over each task's suite (higher is better), without / with the compensator; "
-        "the best of each task in bold"
+        "Interquartile mean (IQM) of the episode reward over each task's random episodes (higher is "
+        "better), without / with the compensator; the best of each task in bold"
         + (f" (the {BOUND} row, the achievable reference, apart).\n" if BOUND in cell_names else ".\n"),
         "| controller | " + " | ".join(tasks) + " |",
         "|---|" + "---|" * len(tasks),
@@ -485,6 +564,8 @@ def summary(results: list[dict[str, Any]]) -> list[str]:
 
 def write(results: list[dict[str, Any]], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
+    if any("iqm" not in r for r in results):
+        add_statistics(results, agent_names())
     plain = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
     (out / "benchmark.json").write_text(json.dumps(plain, indent=1) + "\n")
     with (out / "benchmark.csv").open("w", newline="") as f:
@@ -492,50 +573,90 @@ def write(results: list[dict[str, Any]], out: Path) -> None:
         w.writerow(
             ["controller", "task", "compensator", "scenarios"]
             + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")]
-            + ["normalised_score"]
+            + ["reward_iqm", "reward_iqm_low", "reward_iqm_high", "score_iqm", "score_iqm_low", "score_iqm_high"]
         )
         for r in results:
+            score_iqm = r["iqm"].get("score")
             w.writerow(
                 [r["controller"], r["task"], r["compensator"], r["scenarios"]]
                 + [f"{r[s][m]:.6g}" for m in METRICS for s in ("mean", "std")]
-                + ["" if r.get("score") is None else f"{r['score']:.6g}"]
+                + [f"{x:.6g}" for x in r["iqm"]["reward"]]
+                + (["", "", ""] if score_iqm is None else [f"{x:.6g}" for x in score_iqm])
             )
-    lines = ["# Benchmark\n", *summary(results), "\nMean ± std over each task's suite; best per column in **bold**.\n"]
+    lines = [
+        "# Benchmark\n",
+        *summary(results),
+        "\nPer task: the interquartile mean (IQM, the mean of the middle half) over the random episodes "
+        f"with its {stats.LEVEL:.0%} bootstrap interval ({stats.REPS} replications), the probability of "
+        "improvement P(> X) that a random episode of the row has a higher normalised score (the reward where "
+        "the task has no bound) than one of X, with its "
+        "interval (X: PassThrough without the compensator, and the best classical row by IQM reward), and "
+        "the IQM of each metric; best per column in **bold**. The named cases follow, one column each "
+        "(rliable's estimators: `driveline_agents.stats`).\n",
+    ]
     if any(r["controller"] == BOUND for r in results):
         lines.append(
             f"{BOUND}: the achievable reference (`python -m driveline_agents.bound`, cached in bound.json), "
-            "not a controller: it is left out of the bold. score: the normalised score, per episode "
-            "(r − P) / (B − P) averaged over the suite, with P and B PassThrough's and the bound's mean "
-            "reward over the random episodes (for a named case: on the case) (0 = PassThrough "
-            "without the compensator, 1 = the bound).\n"
+            "not a controller: it is left out of the bold. score: the normalised score of an episode, "
+            "(r − P) / (B − P) with P and B PassThrough's (without the compensator) and the bound's reward "
+            f"on the same episode (0 = PassThrough, 1 = the bound; B − P floored at {GAP_FLOOR:.0%} of the "
+            "suite's median, for the calm episodes where the bound gains nothing).\n"
         )
+
+    def ci(v: list[float], digits: str = ".3g") -> str:
+        return f"{v[0]:{digits}} [{v[1]:{digits}}, {v[2]:{digits}}]"
+
     for task in dict.fromkeys(r["task"] for r in results):
         rows = [r for r in results if r["task"] == task]
-        scored = any(r.get("score") is not None for r in rows)
-        cols = ["reward", *(["score"] if scored else []), *METRICS[1:]]
-        lines.append(f"\n## {task}\n")
-        lines.append("| controller | compensator | " + " | ".join(cols) + " |")
-        lines.append("|---|---|" + "---|" * len(cols))
+        others = [r for r in rows if r["controller"] != BOUND]
+        scored = any("score" in r["iqm"] for r in rows)
+        best_classical = next(
+            (v["row"] for r in rows for k, v in r["improvement"].items() if k == "best_classical"), ""
+        )
+        head = ["reward (IQM)", *(["score (IQM)"] if scored else []), "P(> PassThrough)"]
+        head += [f"P(> {best_classical})" if best_classical else "P(> best classical)", *METRICS[1:]]
+        lines += [f"\n## {task}\n", "| controller | compensator | " + " | ".join(head) + " |"]
+        lines.append("|---|---|" + "---|" * len(head))
+        best_reward = max(r["iqm"]["reward"][0] for r in others)
+        best_score = max((r["iqm"]["score"][0] for r in others if "score" in r["iqm"]), default=None)
+        best_metric = {
+            m: min(v for r in others for v in [r["iqm_metrics"][m]] if np.isfinite(v))
+            for m in METRICS[1:]
+            if any(np.isfinite(r["iqm_metrics"][m]) for r in others)
+        }
 
-        def value(r: dict[str, Any], m: str) -> tuple[float, str]:
-            if m == "score":
-                v = r.get("score")
-                # + 0.0 after rounding: PassThrough's score is 0 up to rounding, shown without a sign.
-                return (float("nan"), "—") if v is None else (v, f"{round(v, 3) + 0.0:.3f}")
-            v, s = r["mean"][m], r["std"][m]
-            return v, ("—" if not np.isfinite(v) else f"{v:.3g} ± {s:.2g}")
+        def bold(r: dict[str, Any], txt: str, hit: bool) -> str:
+            return f"**{txt}**" if hit and r["controller"] != BOUND else txt
 
-        best = {}
-        for m in cols:
-            vals = [v for r in rows if r["controller"] != BOUND for v, _ in [value(r, m)] if np.isfinite(v)]
-            if vals:
-                best[m] = max(vals) if m in HIGHER_IS_BETTER else min(vals)
         for r in rows:
-            cells = []
-            for m in cols:
-                v, txt = value(r, m)
-                cells.append(f"**{txt}**" if r["controller"] != BOUND and m in best and v == best[m] else txt)
+            cells = [bold(r, ci(r["iqm"]["reward"]), r["iqm"]["reward"][0] == best_reward)]
+            if scored:
+                sc = r["iqm"].get("score")
+                # + 0.0 after rounding: PassThrough's score is 0 up to rounding, shown without a sign.
+                txt = "—" if sc is None else ci([round(x, 3) + 0.0 for x in sc], ".3f")
+                cells.append(bold(r, txt, sc is not None and sc[0] == best_score))
+            for k in ("PassThrough", "best_classical"):
+                v = r["improvement"].get(k)
+                cells.append("—" if v is None else ci(v["p"], ".2f"))
+            for m in METRICS[1:]:
+                v = r["iqm_metrics"][m]
+                cells.append("—" if not np.isfinite(v) else bold(r, f"{v:.3g}", v == best_metric.get(m)))
             lines.append(f"| {r['controller']} | {'on' if r['compensator'] else 'off'} | " + " | ".join(cells) + " |")
+        cases = list(rows[0]["named"])
+        if cases:
+            lines += [
+                f"\n### {task}: named cases (episode reward)\n",
+                "| controller | compensator | " + " | ".join(cases) + " |",
+                "|---|---|" + "---|" * len(cases),
+            ]
+            best_case = {c: max(r["named"][c]["reward"] for r in others) for c in cases}
+            for r in rows:
+                cells = [
+                    bold(r, f"{r['named'][c]['reward']:.4g}", r["named"][c]["reward"] == best_case[c]) for c in cases
+                ]
+                lines.append(
+                    f"| {r['controller']} | {'on' if r['compensator'] else 'off'} | " + " | ".join(cells) + " |"
+                )
     timed = [r for r in results if r.get("solve_time")]
     if timed:
         lines += [
@@ -591,6 +712,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     if a.bound is not None:
         results = add_bound(results, load_bound(a.bound), a.episodes * a.seeds)
+    add_statistics(results, agent_names())
     write(results, a.out)
     pngs = plot(results, a.out)
     print(f"wrote {a.out}/benchmark.md, .csv, .json and {len(pngs)} PNGs")
