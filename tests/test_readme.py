@@ -21,3 +21,11 @@ def test_readme_summary_is_the_generated_one() -> None:
     table = generated[start : next(i for i in range(start, len(generated)) if not generated[i].startswith("|"))]
     assert len(table) > 3
     assert "\n".join(table) in (ROOT / "README.md").read_text()
+
+
+def test_readme_headline_is_the_generated_one() -> None:
+    # The README's headline paragraph about the results is results/benchmark.md's, word for word.
+    line = next(
+        x for x in (ROOT / "results" / "benchmark.md").read_text().splitlines() if x.startswith("**Headline.**")
+    )
+    assert " ".join(line.split()) in " ".join((ROOT / "README.md").read_text().split())

@@ -536,6 +536,36 @@ def _row(r: dict[str, Any]) -> str:
     return f"{r['controller']} ({'on' if r['compensator'] else 'off'})"
 
 
+def headline(results: list[dict[str, Any]], agents: set[str]) -> str:
+    """The results in one paragraph (the README quotes it, a test holds it): per task the best
+    classical row by IQM reward with its normalised score, the best agent's row against it, and
+    how the bound compares."""
+    parts, agent_parts, bound_p = [], [], []
+    for task in dict.fromkeys(r["task"] for r in results):
+        rows = [r for r in results if r["task"] == task]
+        classical = [r for r in rows if r["controller"] not in agents and r["controller"] != BOUND]
+        best = max(classical, key=lambda r: r["iqm"]["reward"][0])
+        score = f", score {best['iqm']['score'][0]:.2f}" if "score" in best["iqm"] else ""
+        parts.append(f"{task} {_row(best)} {best['iqm']['reward'][0]:.3g}{score}")
+        trained = [r for r in rows if r["controller"] in agents]
+        if trained:
+            a = max(trained, key=lambda r: r["iqm"]["reward"][0])
+            p = a["improvement"]["best_classical"]["p"][0]
+            agent_parts.append(f"{task} {a['controller']} {a['iqm']['reward'][0]:.3g} (P(> best classical) {p:.2f})")
+        b = next((r for r in rows if r["controller"] == BOUND), None)
+        if b is not None:
+            bound_p.append(b["improvement"]["best_classical"]["p"][0])
+    text = "Best classical controller by IQM episode reward (normalised score 0 = PassThrough, 1 = the bound): "
+    text += "; ".join(parts) + "."
+    if agent_parts:
+        text += " Best committed agent: " + "; ".join(agent_parts) + "."
+    if bound_p:
+        text += f" The bound's probability of improvement over the best classical row: {min(bound_p):.2f}" + (
+            f"–{max(bound_p):.2f}." if max(bound_p) > min(bound_p) else "."
+        )
+    return text
+
+
 def summary(results: list[dict[str, Any]]) -> list[str]:
     """The summary table (markdown lines): each controller's IQM episode reward per task (random
     episodes), without / with the compensator, the best of each task in bold (the README quotes it)."""
@@ -586,6 +616,7 @@ def write(results: list[dict[str, Any]], out: Path) -> None:
     lines = [
         "# Benchmark\n",
         *summary(results),
+        "\n**Headline.** " + headline(results, agent_names()),
         "\nPer task: the interquartile mean (IQM, the mean of the middle half) over the random episodes "
         f"with its {stats.LEVEL:.0%} bootstrap interval ({stats.REPS} replications), the probability of "
         "improvement P(> X) that a random episode of the row has a higher normalised score (the reward where "
