@@ -345,7 +345,7 @@ def run(
 
 
 def _episode_steps(task: str) -> int:
-    from driveline_env.options import task_spec_dict
+    from driveline_env import task_spec_dict
 
     return int(task_spec_dict(task)["episode_steps"])
 

@@ -29,8 +29,7 @@ import numpy as np
 import scipy.linalg
 
 from driveline_agents import cli
-from driveline_env import ident
-from driveline_env.options import task_spec_dict
+from driveline_env import ident, task_spec_dict
 
 #: The requirement v1's gain was chosen by: the largest gain (steps of 10 N·m per m/s) whose worst
 #: margins over the robust family, delay and lag included, are at least these. Beyond the textbook

@@ -4,17 +4,17 @@ responses, and the rigid driveline the anti-jerk references are built on."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import scipy.linalg
 
-from driveline_env import _core
+from driveline_env import STATE_NAMES as _STATE_NAMES
+from driveline_env import linear_model
 
 #: State order of the model (twists, then speeds), as in the Rust core.
-STATE_NAMES = tuple(_core.STATE_NAMES)
+STATE_NAMES = tuple(_STATE_NAMES)
 CLUTCH_TWIST, BACKLASH_TWIST, SHAFT_TWIST, ENGINE_SPEED, TRANS_SPEED, COUPLING_SPEED, WHEEL_SPEED = range(7)
 
 
@@ -59,7 +59,7 @@ class LinearPlant:
     @classmethod
     def nominal(cls, params: dict[str, float] | None = None) -> LinearPlant:
         """The model of the plant with the paper's parameters (or ``params`` overrides)."""
-        d: dict[str, Any] = _core.linear_model(json.dumps(params or {}))
+        d: dict[str, Any] = linear_model(params)
         r = d["rigid"]
         rigid = RigidModel(r["inertia"], r["damping"], r["drag"], d["tr"], d["rw"])
         return cls(np.asarray(d["A"]), np.asarray(d["b"]), np.asarray(d["c_accel"]), rigid, dict(params or {}))

@@ -116,7 +116,7 @@ def _with_twin(factors: dict[str, Any]) -> dict[str, Any]:
 
 def is_robust(task: str) -> bool:
     """Whether ``task`` randomises the plant or adds delay, lag or sensor noise (a robust variant)."""
-    from driveline_env.options import task_spec_dict
+    from driveline_env import task_spec_dict
 
     cfg = task_spec_dict(task)["config"]
     noise = cfg.get("noise", {})
@@ -166,8 +166,7 @@ def environment_templates(
     agree with ``ident``'s 50 s records to 0.3 %); the response is ``ident.frf``'s (the half-period
     hold removed). Rows: factor sets (slowest), then inputs."""
     import driveline_env
-    from driveline_env import ident
-    from driveline_env.options import task_spec_dict
+    from driveline_env import ident, task_spec_dict
 
     cfg = task_spec_dict(task)["config"]
     every = round(1.0 / (fs * period))
@@ -309,8 +308,7 @@ class PlantSet:
           margin), and the lag ``1/(lag_tau s + 1)``.
 
         The nominal: the linear twin with the same delay and lag."""
-        from driveline_env import ident
-        from driveline_env.options import task_spec_dict
+        from driveline_env import ident, task_spec_dict
 
         cfg = task_spec_dict(task)["config"]
         ranges = {k: (float(lo), float(hi)) for k, (lo, hi) in cfg["randomize"].items()}
@@ -458,7 +456,7 @@ class SensorNoise:
     @classmethod
     def of_task(cls, task: str, measurement: Measurement) -> SensorNoise:
         """The noise of ``task``'s configuration (the environment is its one source)."""
-        from driveline_env.options import task_spec_dict
+        from driveline_env import task_spec_dict
 
         cfg = task_spec_dict(task)["config"]
         std = {k: float(v) for k, v in cfg.get("noise", {}).items()}
@@ -987,7 +985,7 @@ def robust_specs(
     """``driveline_specs`` for a robust task: its sensor noise through ``measurement`` within
     ``budget``, and the shuffle-damping bound ``damping`` (default ``ROBUST_DAMPING`` of the task's
     family and the compensator setting)."""
-    from driveline_env.options import task_spec_dict
+    from driveline_env import task_spec_dict
 
     gamma = ROBUST_DAMPING[family_of(task), compensator] if damping is None else float(damping)
     params = task_spec_dict(task)["config"]["params"]

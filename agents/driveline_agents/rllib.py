@@ -24,7 +24,7 @@ from driveline_agents import cli
 
 def env_id(task: str) -> str:
     """The Gymnasium id RLlib's EnvRunners can make without importing anything first."""
-    from driveline_env.options import task_name
+    from driveline_env import task_name
 
     return f"driveline_env:driveline_env/{task_name(task)}"
 

@@ -25,8 +25,7 @@ import numpy as np
 
 from driveline_agents import cli
 from driveline_agents.qft import environment_templates
-from driveline_env import ident
-from driveline_env.options import task_spec_dict
+from driveline_env import ident, task_spec_dict
 
 #: The paper's Fig. 9 frequencies [rad/s].
 FREQUENCIES = (0.5, 1.0, 2.0, 5.0, 12.0, 15.0, 18.0, 20.0)

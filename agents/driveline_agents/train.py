@@ -165,7 +165,7 @@ def load_agent(path: Path | str) -> SB3Policy:
     residual = float(card.get("residual", 0.0))
     spec = None
     if residual:
-        from driveline_env.options import task_spec_dict
+        from driveline_env import task_spec_dict
 
         spec = task_spec_dict(card["task"], card.get("options", {}))
     return SB3Policy(model, obs_rms, clip, eps, card.get("name", path.name), residual, spec)

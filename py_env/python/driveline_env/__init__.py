@@ -15,20 +15,24 @@ from __future__ import annotations
 
 import gymnasium
 
-from driveline_env._core import BatchEnv, info_names, tasks
+from driveline_env._core import STATE_NAMES, BatchEnv, info_names, tasks
 from driveline_env.envs import DrivelineEnv, DrivelineVectorEnv
-from driveline_env.options import params, task_spec
+from driveline_env.options import linear_model, params, task_name, task_spec, task_spec_dict
 from driveline_env.sim import simulate
 
 __all__ = [
+    "STATE_NAMES",
     "BatchEnv",
     "DrivelineEnv",
     "DrivelineVectorEnv",
     "TASK_IDS",
     "info_names",
+    "linear_model",
     "params",
     "simulate",
+    "task_name",
     "task_spec",
+    "task_spec_dict",
     "tasks",
 ]
 

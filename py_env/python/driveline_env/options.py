@@ -71,6 +71,13 @@ def params(overrides: Mapping[str, float] | str | None = None) -> dict[str, floa
     return _core.params(text)
 
 
+def linear_model(overrides: Mapping[str, float] | None = None) -> dict[str, Any]:
+    """The linear twin of the plant (the paper's parameters with ``overrides``): ``A``, ``b``,
+    ``c_accel``, the rigid model and the ratios, from the Rust core (``ValueError`` naming a bad
+    parameter)."""
+    return _core.linear_model(json_arg("params", dict(overrides or {})))
+
+
 def task_spec(task: str, config: Mapping[str, Any] | str | None = None) -> str:
     """The specification of ``task`` under the options ``config`` (a dict or its JSON), as JSON."""
     text = config if isinstance(config, str) else config_json(config or {})
