@@ -543,8 +543,9 @@ def headline(results: list[dict[str, Any]], agents: set[str]) -> str:
     parts, agent_parts, bound_p = [], [], []
     for task in dict.fromkeys(r["task"] for r in results):
         rows = [r for r in results if r["task"] == task]
-        classical = [r for r in rows if r["controller"] not in agents and r["controller"] != BOUND]
-        best = max(classical, key=lambda r: r["iqm"]["reward"][0])
+        # add_statistics chose the task's best classical row; every row names it.
+        best_name = rows[0]["improvement"]["best_classical"]["row"]
+        best = next(r for r in rows if _row(r) == best_name)
         score = f", score {best['iqm']['score'][0]:.2f}" if "score" in best["iqm"] else ""
         parts.append(f"{task} {_row(best)} {best['iqm']['reward'][0]:.3g}{score}")
         trained = [r for r in rows if r["controller"] in agents]
