@@ -49,10 +49,10 @@ def test_cli_writes_the_margins(tmp_path) -> None:
     assert "SpeedTracking-v1" in done.stdout and (tmp_path / "driver_margins.json").exists()
 
 
-def test_readme_quotes_the_analysis() -> None:
+def test_tasks_page_quotes_the_analysis() -> None:
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[1] / "docs" / "tasks.md").read_text()
     responses = driver.family_responses()
     for task in ("SpeedTracking-v1", "SpeedTracking-v0"):
         m = driver.task_margins(task, responses)

@@ -343,8 +343,9 @@ def condense(
     """The cost ``Uᵀ Hc U + 2 (Fθ θ + Fr R)ᵀ U + const`` and the predicted states
     ``s_k = Sθ_k θ + SU_k U`` for ``n`` instances' mode sequences.
 
-    :param ad, bd, fd, w: per instance and period ``(n, H, ...)`` (broadcastable over ``n`` and
-        ``H``) period maps and stage weights.
+    ``ad``, ``bd``, ``fd`` and ``w`` are the period maps and stage weights per instance and period
+    ``(n, H, ...)`` (broadcastable over ``n`` and ``H``).
+
     :returns: ``Hc (n, M, M)``, ``Fθ (n, M, nθ)``, ``Fr (n, M, H)``, ``Sθ (n, H+1, ns, nθ)``,
         ``SU (n, H+1, ns, M)``."""
     ns, h, m, nt = layout.ns, layout.horizon, layout.m, layout.ntheta

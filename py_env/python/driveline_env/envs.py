@@ -1,7 +1,7 @@
 """Gymnasium ``Env`` and ``VectorEnv`` over the Rust batch engine.
 
 ``DrivelineVectorEnv`` is one Rust batch of ``num_envs`` instances; ``DrivelineEnv`` is a batch of
-one. Both take the task's options as keyword arguments (see the README's task section):
+one. Both take the task's options as keyword arguments (see docs/tasks.md):
 
 ========================  =============================================================
 option                    meaning (default)
@@ -289,7 +289,7 @@ class DrivelineVectorEnv(VectorEnv):
 
 
 class DrivelineEnv(gym.Env):
-    """One driveline instance of a task (a Rust batch of one); see the README for each task's
+    """One driveline instance of a task (a Rust batch of one); see docs/tasks.md for each task's
     action and observation tables, reward, starting state and episode end.
 
     Episodes end by truncation at ``episode_seconds``; termination happens only if the state

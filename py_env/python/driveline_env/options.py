@@ -12,7 +12,7 @@ import numpy as np
 
 from driveline_env import _core
 
-#: Options every task accepts (the engine's list); see the README's task section.
+#: Options every task accepts (the engine's list); see docs/tasks.md.
 OPTION_NAMES: tuple[str, ...] = tuple(_core.OPTION_NAMES)
 
 
