@@ -156,7 +156,7 @@ def test_sb3_info_fields_are_the_columns_the_server_sends(server: str, stream: b
         info = venv._batch.step(np.zeros(3, dtype=np.float32))[4]
         assert info.shape == (3, len(fields)) and info.dtype == np.float64
         venv.close()
-    bad_selections = [(["accel", "nope"], r"unknown info field\(s\) \['nope'\]"), (["accel"] * 2, "twice")]
+    bad_selections = [(["accel", "nope"], 'unknown info field "nope"'), (["accel"] * 2, "twice")]
     for bad, match in [*bad_selections, ("accel", "string")]:
         for b in (backend, None):
             with pytest.raises(ValueError, match=match):
@@ -284,9 +284,16 @@ def test_errors_become_python_exceptions(server: str) -> None:
         DrivelineVectorEnv("TipIn-v0", 2, backend=backend, lag_tau="slow")
     with pytest.raises(ValueError, match="unknown task"):
         DrivelineVectorEnv("Nope-v0", 2, backend=backend)
-    # NaN reached the server as JSON null, "the default": it is refused by name now.
-    with pytest.raises(ValueError, match="config.lag_tau: NaN is not a finite number"):
-        DrivelineVectorEnv("TipIn-v0", 2, backend=backend, lag_tau=float("nan"))
+    # The options are validated once, by the engine's parser, before a request is sent: the same
+    # messages as in-process (NaN once reached the server as JSON null, "the default"; the server
+    # refuses it by name too, server/tests/grpc.rs).
+    for bad in [{"lag_tau": float("nan")}, {"reward_weights": {"speed": 1.0}}, {"scenario": {"t0": 0.1}},
+                {"delay_steps": 101}, {"observe": "all"}, {"compensator": 1}]:  # fmt: skip
+        with pytest.raises(ValueError) as local:
+            DrivelineVectorEnv("TipIn-v0", 2, **bad)
+        with pytest.raises(ValueError) as remote:
+            DrivelineVectorEnv("TipIn-v0", 2, backend=backend, **bad)
+        assert str(remote.value) == str(local.value) and next(iter(bad)) in str(local.value), bad
     with pytest.raises(ResourceExhaustedError, match="max-envs"):
         DrivelineVectorEnv("TipIn-v0", 6000, backend=backend)
     with pytest.raises(ValueError, match="backend"):

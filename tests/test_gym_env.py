@@ -399,7 +399,7 @@ def test_info_fields_select_the_info_dict_and_bad_ones_say_why() -> None:
         (["accel", ["jerk"]], TypeError, r"names \(str\), got \['jerk'\] \(list\)"),
         (7, TypeError, "sequence of names, got int"),
         ("accel", ValueError, "not the string"),
-        (["nope"], ValueError, r"unknown info field\(s\) \['nope'\]"),
+        (["nope"], ValueError, 'unknown info field "nope"'),
         (["accel", "accel"], ValueError, "twice"),
     ]
     for selection, error, match in bad:

@@ -43,3 +43,22 @@ def test_the_public_model_and_spec_are_the_cores() -> None:
     spec = driveline_env.task_spec_dict("driveline_env/TipIn-v0", {"compensator": True})
     assert spec["action"]["torque_limits"] and driveline_env.task_name("driveline_env/TipIn-v0") == "TipIn-v0"
     assert tuple(driveline_env.STATE_NAMES) == tuple(_core.STATE_NAMES)
+
+
+def test_defaults_are_written_once_in_rust() -> None:
+    """The Python wrappers' defaults are the core's constants, which the CLI shows too."""
+    import inspect
+    import subprocess
+
+    from driveline_env import ident, sim
+
+    sig = inspect.signature(sim.simulate).parameters
+    assert (sig["duration"].default, sig["rate"].default) == (_core.DEFAULT_DURATION, _core.DEFAULT_RATE)
+    for fn in (ident.frf, ident.identified_templates):
+        assert inspect.signature(fn).parameters["nfft"].default == _core.DEFAULT_NFFT
+    sig = inspect.signature(ident.identified_templates).parameters
+    assert (sig["fs"].default, sig["samples"].default) == (_core.DEFAULT_FS, _core.DEFAULT_SAMPLES)
+    binary = Path(__file__).resolve().parents[1] / "target" / "release" / "driveline"
+    shown = subprocess.run([str(binary), "simulate", "--help"], capture_output=True, text=True, check=True).stdout
+    assert f"[default: {_core.DEFAULT_DURATION:g}]" in shown and f"[default: {_core.DEFAULT_RATE:g}]" in shown
+    assert _core.DEFAULT_OMEGA_B == driveline_env.task_spec_dict("TipIn-v0")["config"]["omega_b"]

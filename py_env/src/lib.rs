@@ -400,6 +400,20 @@ fn task_spec(task: &str, config: &str) -> PyResult<String> {
     Ok(spec_json(&cfg).to_string())
 }
 
+/// The JSON options `config` of `task`, validated by the engine's parser, as an encoded proto
+/// `BatchConfig` (the gRPC backend's request: one validator for both backends).
+#[pyfunction]
+fn config_proto<'py>(py: Python<'py>, task: &str, config: &str) -> PyResult<Bound<'py, PyBytes>> {
+    let bytes = driveline::service::options_proto_bytes(task, &parse_json("config", config)?).map_err(config_err)?;
+    Ok(PyBytes::new(py, &bytes))
+}
+
+/// The columns of the info fields `names` (each known, at most once; `ValueError` otherwise).
+#[pyfunction]
+fn info_columns(names: Vec<String>) -> PyResult<Vec<usize>> {
+    driveline::tasks::info_selection(&names).map_err(PyValueError::new_err)
+}
+
 /// Names of the info columns returned by `BatchEnv.step`.
 #[pyfunction]
 fn info_names() -> Vec<&'static str> {
@@ -435,7 +449,7 @@ fn params_from_json(text: &str) -> PyResult<DrivelineParams> {
 // One argument per Python keyword argument of `driveline_env.simulate`.
 #[allow(clippy::too_many_arguments)]
 #[pyfunction]
-#[pyo3(signature = (input, duration=5.0, rate=1000.0, linear=false, params="{}", scheme="exact", substep=None, compensator=false, omega_b=None, torque_limits=None))]
+#[pyo3(signature = (input, duration=driveline::sim::DEFAULT_DURATION, rate=driveline::sim::DEFAULT_RATE, linear=false, params="{}", scheme="exact", substep=None, compensator=false, omega_b=None, torque_limits=None))]
 fn simulate<'py>(
     py: Python<'py>,
     input: &str,
@@ -537,7 +551,7 @@ type ComplexMatrix<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)
 /// Frequency response `Y/U` at `omegas` [rad/s] from records sampled at `fs` [Hz]; returns
 /// (real parts, imaginary parts).
 #[pyfunction]
-#[pyo3(signature = (u, y, fs, omegas, nfft=4096, method="difference"))]
+#[pyo3(signature = (u, y, fs, omegas, nfft=driveline::ident::DEFAULT_NFFT, method="difference"))]
 fn frf<'py>(
     py: Python<'py>,
     u: PyReadonlyArray1<'py, f64>,
@@ -642,7 +656,7 @@ fn paper_inputs(levels: usize) -> PyResult<Vec<(f64, f64, f64)>> {
 // One argument per keyword of `driveline_env.ident.identified_templates`.
 #[allow(clippy::too_many_arguments)]
 #[pyfunction]
-#[pyo3(signature = (omegas, inputs, linear=false, compensator=false, omega_b=None, params="{}", output="wheel_speed", fs=50.0, samples=2500, nfft=4096, method="difference", torque_limits=None))]
+#[pyo3(signature = (omegas, inputs, linear=false, compensator=false, omega_b=None, params="{}", output="wheel_speed", fs=driveline::templates::DEFAULT_FS, samples=driveline::templates::DEFAULT_SAMPLES, nfft=driveline::ident::DEFAULT_NFFT, method="difference", torque_limits=None))]
 fn identified_frf<'py>(
     py: Python<'py>,
     omegas: PyReadonlyArray1<'py, f64>,
@@ -749,6 +763,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("RpcError", m.py().get_type::<stream::RpcError>())?;
     m.add_function(wrap_pyfunction!(tasks, m)?)?;
     m.add_function(wrap_pyfunction!(task_spec, m)?)?;
+    m.add_function(wrap_pyfunction!(config_proto, m)?)?;
+    m.add_function(wrap_pyfunction!(info_columns, m)?)?;
     m.add_function(wrap_pyfunction!(info_names, m)?)?;
     m.add_function(wrap_pyfunction!(info_dicts, m)?)?;
     m.add_function(wrap_pyfunction!(params, m)?)?;
@@ -760,6 +776,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(identified_frf, m)?)?;
     m.add_function(wrap_pyfunction!(linear_model, m)?)?;
     m.add("DEFAULT_OMEGA_B", driveline::compensator::DEFAULT_OMEGA_B)?;
+    m.add("DEFAULT_DURATION", driveline::sim::DEFAULT_DURATION)?;
+    m.add("DEFAULT_RATE", driveline::sim::DEFAULT_RATE)?;
+    m.add("DEFAULT_NFFT", driveline::ident::DEFAULT_NFFT)?;
+    m.add("DEFAULT_FS", driveline::templates::DEFAULT_FS)?;
+    m.add("DEFAULT_SAMPLES", driveline::templates::DEFAULT_SAMPLES)?;
     m.add("TORQUE_LIMITS", driveline::tasks::TORQUE_LIMITS)?;
     m.add("STATE_NAMES", driveline::tasks::STATE_CHANNELS.iter().map(|c| c.name).collect::<Vec<_>>())?;
     m.add("COLUMNS", COLUMNS.iter().map(|c| c.0).collect::<Vec<_>>())?;

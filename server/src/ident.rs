@@ -12,6 +12,9 @@
 use nalgebra::Complex;
 use thiserror::Error;
 
+/// The DFT length of the paper's recipe (`FrfMethod::PaperHann`) when none is given.
+pub const DEFAULT_NFFT: usize = 4096;
+
 /// How to estimate the frequency response.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum FrfMethod {
@@ -163,7 +166,7 @@ mod tests {
         let u: Vec<f64> = t.iter().map(|t| 1.0 - (-b * t).exp()).collect();
         let y: Vec<f64> = t.iter().map(|t| 1.0 - (b * (-a * t).exp() - a * (-b * t).exp()) / (b - a)).collect();
         for w in [0.3, 1.0, 4.0, 10.0] {
-            let g = frf(&u, &y, fs, &[w], 4096, FrfMethod::Difference).unwrap()[0];
+            let g = frf(&u, &y, fs, &[w], DEFAULT_NFFT, FrfMethod::Difference).unwrap()[0];
             let exact = Complex::new(a, 0.0) / Complex::new(a, w);
             assert!((g - exact).norm() < 2e-3 * exact.norm(), "{w}: {g} vs {exact}");
         }

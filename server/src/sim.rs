@@ -32,13 +32,18 @@ pub struct SimConfig {
     pub torque_limits: Option<(f64, f64)>,
 }
 
+/// Simulated time [s] when none is given (the CLI, the Python package and the `Simulate` RPC).
+pub const DEFAULT_DURATION: f64 = 5.0;
+/// Output samples per second [Hz] when none is given.
+pub const DEFAULT_RATE: f64 = 1000.0;
+
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
             params: DrivelineParams::default(),
             kind: ModelKind::Nonlinear,
-            duration: 5.0,
-            rate: 1000.0,
+            duration: DEFAULT_DURATION,
+            rate: DEFAULT_RATE,
             scheme: Scheme::default(),
             initial: None,
             compensator: None,

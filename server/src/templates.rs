@@ -262,6 +262,11 @@ pub fn paper_inputs(levels: usize) -> Vec<(f64, f64, f64)> {
     out
 }
 
+/// The paper's identification sampling rate [Hz].
+pub const DEFAULT_FS: f64 = 50.0;
+/// The paper's samples per identification record.
+pub const DEFAULT_SAMPLES: usize = 2500;
+
 /// How identification records are made and estimated.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IdentSettings {
@@ -280,9 +285,9 @@ pub struct IdentSettings {
 impl Default for IdentSettings {
     fn default() -> Self {
         Self {
-            fs: 50.0,
-            samples: 2500,
-            nfft: 4096,
+            fs: DEFAULT_FS,
+            samples: DEFAULT_SAMPLES,
+            nfft: crate::ident::DEFAULT_NFFT,
             method: crate::ident::FrfMethod::Difference,
             output: Output::WheelSpeed,
             torque_limits: Some(crate::tasks::TORQUE_LIMITS),

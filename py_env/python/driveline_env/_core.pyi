@@ -144,6 +144,13 @@ def tasks() -> list[str]:
 def task_spec(task: str, config: str = "{}") -> str:
     """Specification of ``task`` under the JSON options ``config``, as JSON."""
 
+def config_proto(task: str, config: str) -> bytes:
+    """The JSON options ``config`` of ``task``, validated by the engine's parser (``ValueError``
+    naming a bad one), as an encoded ``driveline.v1.BatchConfig``."""
+
+def info_columns(names: list[str]) -> list[int]:
+    """The columns of the info fields ``names`` (``ValueError``: one unknown, or selected twice)."""
+
 def info_names() -> list[str]:
     """Names of the info columns of ``BatchEnv.step``."""
 
@@ -152,8 +159,8 @@ def params(overrides: str = "{}") -> dict[str, float]:
 
 def simulate(
     input: str,
-    duration: float = 5.0,
-    rate: float = 1000.0,
+    duration: float = ...,
+    rate: float = ...,
     linear: bool = False,
     params: str = "{}",
     scheme: str = "exact",
@@ -169,7 +176,7 @@ def frf(
     y: npt.NDArray[np.float64],
     fs: float,
     omegas: npt.NDArray[np.float64],
-    nfft: int = 4096,
+    nfft: int = ...,
     method: str = "difference",
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Frequency response Y/U at ``omegas`` [rad/s]; returns (real, imaginary) parts."""
@@ -199,9 +206,9 @@ def identified_frf(
     omega_b: float | None = None,
     params: str = "{}",
     output: str = "wheel_speed",
-    fs: float = 50.0,
-    samples: int = 2500,
-    nfft: int = 4096,
+    fs: float = ...,
+    samples: int = ...,
+    nfft: int = ...,
     method: str = "difference",
     torque_limits: tuple[float, float] | None = None,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
@@ -209,6 +216,16 @@ def identified_frf(
 
 DEFAULT_OMEGA_B: float
 """The compensator's default filter break frequency [rad/s]."""
+DEFAULT_DURATION: float
+"""``simulate``'s default simulated time [s]."""
+DEFAULT_RATE: float
+"""``simulate``'s default output samples per second [Hz]."""
+DEFAULT_NFFT: int
+"""The DFT length of the paper's identification recipe (``method="paper_hann"``)."""
+DEFAULT_FS: float
+"""The paper's identification sampling rate [Hz]."""
+DEFAULT_SAMPLES: int
+"""The paper's samples per identification record."""
 TORQUE_LIMITS: tuple[float, float]
 """Engine torque limits [N·m] of the tasks and the compensator."""
 

@@ -40,7 +40,6 @@ from driveline_env.options import (
     close_batch,
     info_columns,
     info_selection,
-    info_selection_error,
     is_int,
     open_batch,
     task_name,
@@ -325,10 +324,6 @@ class DrivelineEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.spec_dict["control_period"])}
         self.observation_names: list[str] = self.spec_dict["observation"]["names"]
         self.info_names: list[str] = self.spec_dict["info_fields"]
-        problem = info_selection_error(info_fields, self.info_names)
-        if problem:
-            self._batch = close_batch(self._batch, "DrivelineEnv")
-            raise ValueError(problem)
         #: The fields of a step's info dict. The batch returns them all (one instance's are few
         #: bytes, and rendering reads some), and the dict takes these.
         self.info_fields: list[str] = self.info_names if info_fields is None else info_fields

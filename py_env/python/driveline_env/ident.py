@@ -36,7 +36,7 @@ def frf(
     y: Any,
     fs: float,
     freqs: Any = DESIGN_FREQUENCIES,
-    nfft: int = 4096,
+    nfft: int = _core.DEFAULT_NFFT,
     method: str = "difference",
 ) -> np.ndarray:
     """Complex frequency response ``Y(jω)/U(jω)`` at ``freqs`` [rad/s].
@@ -145,9 +145,9 @@ def identified_templates(
     omega_b: float | None = None,
     params: dict[str, float] | None = None,
     output: str = "wheel_speed",
-    fs: float = 50.0,
-    samples: int = 2500,
-    nfft: int = 4096,
+    fs: float = _core.DEFAULT_FS,
+    samples: int = _core.DEFAULT_SAMPLES,
+    nfft: int = _core.DEFAULT_NFFT,
     method: str = "difference",
     torque_limits: tuple[float, float] | None = TORQUE_LIMITS,
 ) -> np.ndarray:

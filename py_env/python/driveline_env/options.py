@@ -4,7 +4,6 @@ every front end), and opening a batch on a backend."""
 from __future__ import annotations
 
 import json
-from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -125,9 +124,10 @@ class ClosedBatch:
 
 
 def info_selection(fields: Iterable[str] | None) -> list[str] | None:
-    """``fields`` (names of info columns) as a list, ``None`` for all of them. It is read once,
-    so an iterator serves as well as a sequence; ``TypeError`` if it is not names, ``ValueError``
-    for a lone string (a name where a sequence of them belongs)."""
+    """``fields`` (names of info columns) as a list, ``None`` for all of them, validated by the
+    engine (``ValueError``: a name unknown or selected twice). It is read once, so an iterator
+    serves as well as a sequence; ``TypeError`` if it is not names, ``ValueError`` for a lone
+    string (a name where a sequence of them belongs)."""
     if fields is None:
         return None
     if isinstance(fields, str):
@@ -139,21 +139,8 @@ def info_selection(fields: Iterable[str] | None) -> list[str] | None:
     odd = [f for f in names if not isinstance(f, str)]
     if odd:
         raise TypeError(f"info_fields must be names (str), got {odd[0]!r} ({type(odd[0]).__name__})")
+    _core.info_columns(names)
     return names
-
-
-def info_selection_error(fields: Sequence[str] | None, known: Sequence[str]) -> str | None:
-    """What is wrong with a selection of info columns (``info_selection``'s list; ``None``:
-    nothing)."""
-    if fields is None:
-        return None
-    unknown = sorted(set(fields) - set(known))
-    if unknown:
-        return f"unknown info field(s) {unknown}; known: {', '.join(known)}"
-    twice = sorted(f for f, k in Counter(fields).items() if k > 1)
-    if twice:
-        return f"info field(s) {twice} selected twice"
-    return None
 
 
 def info_columns(batch: Any, fields: Sequence[str]) -> list[int] | None:
@@ -188,9 +175,6 @@ def open_batch(
         raise TypeError(f"threads must be an int or None, got {type(threads).__name__}")
     info_fields = info_selection(info_fields)
     if backend in (None, "inprocess"):
-        problem = info_selection_error(info_fields, _core.info_names())
-        if problem:
-            raise ValueError(problem)
         return _core.BatchEnv(task_name(task), int(num_envs), seed, config_json(options), threads)
     if isinstance(backend, str) and backend.startswith(("grpc://", "grpcs://")):
         from driveline_env.remote import RemoteBatch, parse_backend

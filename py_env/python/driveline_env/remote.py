@@ -34,16 +34,14 @@ except ImportError as e:  # pragma: no cover - depends on the installed extras
     raise ImportError('the gRPC backend needs grpcio and protobuf: pip install "driveline_env[grpc]"') from e
 
 from driveline_env import _core
-from driveline_env.options import OPTION_NAMES, _plain, info_selection, info_selection_error
+from driveline_env.options import config_json, info_selection
 
-_AUTORESET = {
-    "next_step": pb.AUTORESET_MODE_NEXT_STEP,
-    "same_step": pb.AUTORESET_MODE_SAME_STEP,
-    "disabled": pb.AUTORESET_MODE_DISABLED,
+_AUTORESET_NAME = {
+    pb.AUTORESET_MODE_NEXT_STEP: "next_step",
+    pb.AUTORESET_MODE_SAME_STEP: "same_step",
+    pb.AUTORESET_MODE_DISABLED: "disabled",
 }
-_AUTORESET_NAME = {v: k for k, v in _AUTORESET.items()}
-_OBSERVE = {"default": pb.OBSERVE_DEFAULT, "full": pb.OBSERVE_FULL}
-_OBSERVE_NAME = {v: k for k, v in _OBSERVE.items()}
+_OBSERVE_NAME = {pb.OBSERVE_DEFAULT: "default", pb.OBSERVE_FULL: "full"}
 
 
 class ResourceExhaustedError(RuntimeError):
@@ -71,72 +69,10 @@ def _error(e: grpc.RpcError | _core.RpcError) -> Exception:
     return RuntimeError(f"driveline server: {code}: {details}")
 
 
-def config_proto(options: Mapping[str, Any]) -> pb.BatchConfig:
-    """Keyword options as a ``BatchConfig``; values are validated by the server."""
-    cfg = pb.BatchConfig()
-    for key, value in options.items():
-        if value is None:
-            continue
-        if key not in OPTION_NAMES:
-            raise ValueError(f"unknown option `{key}` (known: {', '.join(OPTION_NAMES)})")
-        value = _plain(value)
-        try:
-            if key == "params":
-                cfg.params.update({str(k): float(v) for k, v in value.items()})
-            elif key == "randomize":
-                cfg.randomize.SetInParent()
-                for name, (lo, hi) in value.items():
-                    cfg.randomize.factors[name].low = float(lo)
-                    cfg.randomize.factors[name].high = float(hi)
-            elif key == "noise":
-                if isinstance(value, Mapping):
-                    cfg.noise.std.std.update({str(k): float(v) for k, v in value.items()})
-                    cfg.noise.std.SetInParent()
-                else:
-                    cfg.noise.scale = float(value)
-            elif key == "reward_weights":
-                cfg.reward_weights.SetInParent()
-                for name, w in value.items():
-                    if name not in ("track", "jerk", "torque_rate"):
-                        raise ValueError(f"unknown weight `{name}` (known: track, jerk, torque_rate)")
-                    setattr(cfg.reward_weights, name, float(w))
-            elif key == "observe":
-                if value not in _OBSERVE:
-                    raise ValueError(f'must be "default" or "full", got {value!r}')
-                cfg.observe = _OBSERVE[value]
-            elif key == "autoreset_mode":
-                mode = str(value).lower().replace("_", "")
-                named = {k.replace("_", ""): v for k, v in _AUTORESET.items()}
-                if mode not in named:
-                    raise ValueError(f'must be "next_step", "same_step" or "disabled", got {value!r}')
-                cfg.autoreset_mode = named[mode]
-            elif key == "delay_steps":
-                if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 100:
-                    raise ValueError(f"must be an integer in 0..=100, got {value!r}")
-                cfg.delay_steps = value
-            elif key == "scenario":
-                if not isinstance(value, Mapping):
-                    raise ValueError("must be an object")
-                if "points" in value:
-                    cfg.scenario.speed.SetInParent()
-                    for t, v in value["points"]:
-                        cfg.scenario.speed.points.add(t=float(t), v=float(v))
-                else:
-                    unknown = set(value) - {"t0", "t1", "onset", "zeta", "omega_n"}
-                    if unknown:
-                        raise ValueError(f"unknown field `{sorted(unknown)[0]}` (TipIn: t0, t1, onset, zeta, omega_n)")
-                    cfg.scenario.tip_in.SetInParent()
-                    for name, v in value.items():
-                        setattr(cfg.scenario.tip_in, name, float(v))
-            elif key in ("compensator", "noop_model"):
-                if not isinstance(value, bool):
-                    raise ValueError(f"must be true or false, got {value!r}")
-                setattr(cfg, key, value)
-            else:
-                setattr(cfg, key, float(value))
-        except (TypeError, ValueError, AttributeError) as e:
-            raise ValueError(f"option `{key}`: {e}") from None
-    return cfg
+def config_proto(task: str, options: Mapping[str, Any]) -> pb.BatchConfig:
+    """Keyword options as a ``BatchConfig``, validated first by the engine's own parser (the
+    in-process backend's errors, before a request is sent); the server validates them again."""
+    return pb.BatchConfig.FromString(_core.config_proto(task, config_json(options)))
 
 
 def config_dict(cfg: pb.BatchConfig) -> dict[str, Any]:
@@ -331,7 +267,7 @@ class RemoteBatch:
     ) -> None:
         """``info_fields``: the info columns each step's response carries, and ``step`` returns
         (``None``: all of them); a learner that reads none saves over half of each response."""
-        info_fields = info_selection(info_fields)  # its types, before a batch exists
+        info_fields = info_selection(info_fields)  # validated before a batch exists
         # What `__reduce__` reconnects with (the token is read again from the environment).
         self._args = (address, task, int(num_envs), dict(options))
         self._kwargs = {"stream": stream, "tls": tls, "timeout": timeout, "info_fields": info_fields}
@@ -348,7 +284,7 @@ class RemoteBatch:
         if token:
             self._channel = grpc.intercept_channel(self._channel, _BearerToken(token))
         self._stub = pb_grpc.DrivelineEnvStub(self._channel)
-        request = pb.CreateBatchRequest(task=task, num_envs=int(num_envs), config=config_proto(options))
+        request = pb.CreateBatchRequest(task=task, num_envs=int(num_envs), config=config_proto(task, options))
         if seed is not None:
             request.seed = int(seed)
         resp = self._call(self._stub.CreateBatch, request)
@@ -363,10 +299,6 @@ class RemoteBatch:
         self._lock = threading.Lock()
         self._native: _core.StepStream | None = None
         known: list[str] = self._spec["info_fields"]
-        problem = info_selection_error(info_fields, known)
-        if problem:
-            self.close()  # the batch exists already: free it
-            raise ValueError(problem)
         self._info: list[str] | None = info_fields
         #: The names of the info columns ``step`` returns.
         self.info_fields: list[str] = known if self._info is None else self._info

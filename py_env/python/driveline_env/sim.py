@@ -18,8 +18,8 @@ def simulate(
     onset: float = 0.0,
     filter: tuple[float, float] | None = None,
     ramp: float | None = None,
-    duration: float = 5.0,
-    rate: float = 1000.0,
+    duration: float = _core.DEFAULT_DURATION,
+    rate: float = _core.DEFAULT_RATE,
     linear: bool = False,
     params: dict[str, float] | None = None,
     scheme: str = "exact",
@@ -35,13 +35,14 @@ def simulate(
         ``(t [s], te [N·m])``, held from each row's time to the next (zero-order hold).
     :param filter: ``(zeta, omega_n [rad/s])``: pass the step through ωn²/(s²+2ζωn s+ωn²).
     :param ramp: turn the step into a ramp lasting this many seconds.
-    :param duration: simulated time [s] (default 5).
-    :param rate: output samples per second [Hz] (default 1000).
+    :param duration: simulated time [s].
+    :param rate: output samples per second [Hz].
     :param linear: simulate the linearised twin.
     :param params: parameter overrides by the paper's symbols.
     :param compensator: drive the plant through the inverse-simulation compensator; the input is
         its command, ``te`` is then the torque it applied (default limits -100..400 N·m).
-    :param omega_b: the compensator's filter break frequency [rad/s] (default 45).
+    :param omega_b: the compensator's filter break frequency [rad/s] (``None``:
+        ``DEFAULT_OMEGA_B``).
     :param torque_limits: ``(min, max)`` engine torque [N·m]: the input (and the compensator's
         output) is clipped into them.
     :returns: ``{column: float64 array}`` with the columns of ``driveline simulate``

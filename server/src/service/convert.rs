@@ -6,7 +6,7 @@ use tonic::Status;
 
 use crate::input::InputProfile;
 use crate::proto as pb;
-use crate::tasks::{Observe, TaskConfig, channels};
+use crate::tasks::{AutoresetMode, ConfigError, Observe, TaskConfig, channels};
 
 /// A proto `BatchConfig` as the JSON options `TaskConfig::from_json` reads. JSON has no NaN or
 /// infinity (serde_json turns them into `null`, which reads as "the default"), so a non-finite
@@ -117,6 +117,86 @@ fn nums(name: &str, values: &std::collections::HashMap<String, f64>) -> Result<V
 
 fn unknown_enum(name: &str, v: i32) -> Status {
     Status::invalid_argument(format!("config.{name}: unknown value {v}"))
+}
+
+/// The Python package's JSON options as a proto `BatchConfig`: the inverse of [`config_to_json`],
+/// after the engine's own parser has validated them for `task` (so a remote batch's options are
+/// refused with the in-process backend's messages, before a request is sent).
+pub fn options_to_proto(task: &str, options: &Value) -> Result<pb::BatchConfig, ConfigError> {
+    TaskConfig::from_json(task, options)?;
+    let mut c = pb::BatchConfig::default();
+    let Some(m) = options.as_object() else { return Ok(c) };
+    let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+    let floats = |v: &Value| -> std::collections::HashMap<String, f64> {
+        v.as_object().into_iter().flatten().map(|(k, x)| (k.clone(), f(x))).collect()
+    };
+    for (key, v) in m.iter().filter(|(_, v)| !v.is_null()) {
+        match key.as_str() {
+            "params" => c.params = floats(v),
+            "randomize" => {
+                let pair = |r: &Value| pb::FactorRange { low: f(&r[0]), high: f(&r[1]) };
+                let factors = v.as_object().into_iter().flatten().map(|(k, r)| (k.clone(), pair(r))).collect();
+                c.randomize = Some(pb::Randomize { factors });
+            }
+            "noise" => {
+                let kind = if v.is_object() {
+                    pb::noise::Kind::Std(pb::NoiseStd { std: floats(v) })
+                } else {
+                    pb::noise::Kind::Scale(f(v))
+                };
+                c.noise = Some(pb::Noise { kind: Some(kind) });
+            }
+            "reward_weights" => {
+                let w = |name: &str| v.get(name).map(f);
+                c.reward_weights =
+                    Some(pb::RewardWeights { track: w("track"), jerk: w("jerk"), torque_rate: w("torque_rate") });
+            }
+            "observe" => {
+                let full = v.as_str() == Some("full");
+                c.observe = if full { pb::Observe::Full } else { pb::Observe::Default } as i32;
+            }
+            "autoreset_mode" => {
+                let mode = match v.as_str().and_then(AutoresetMode::parse) {
+                    Some(AutoresetMode::SameStep) => pb::AutoresetMode::SameStep,
+                    Some(AutoresetMode::Disabled) => pb::AutoresetMode::Disabled,
+                    _ => pb::AutoresetMode::NextStep,
+                };
+                c.autoreset_mode = mode as i32;
+            }
+            "scenario" => {
+                let kind = if let Some(points) = v.get("points").and_then(Value::as_array) {
+                    let point = |p: &Value| pb::SpeedPoint { t: f(&p[0]), v: f(&p[1]) };
+                    pb::scenario::Kind::Speed(pb::SpeedProfile { points: points.iter().map(point).collect() })
+                } else {
+                    let g = |name: &str| f(&v[name]);
+                    pb::scenario::Kind::TipIn(pb::TipInScenario {
+                        t0: g("t0"),
+                        t1: g("t1"),
+                        onset: g("onset"),
+                        zeta: g("zeta"),
+                        omega_n: g("omega_n"),
+                    })
+                };
+                c.scenario = Some(pb::Scenario { kind: Some(kind) });
+            }
+            "delay_steps" => c.delay_steps = v.as_u64().map(|n| n as u32),
+            "compensator" => c.compensator = v.as_bool(),
+            "noop_model" => c.noop_model = v.as_bool(),
+            "lag_tau" => c.lag_tau = Some(f(v)),
+            "control_period" => c.control_period = Some(f(v)),
+            "episode_seconds" => c.episode_seconds = Some(f(v)),
+            "substep" => c.substep = Some(f(v)),
+            "omega_b" => c.omega_b = Some(f(v)),
+            // `from_json` refused every other name above.
+            _ => return Err(ConfigError::UnknownOption(key.clone())),
+        }
+    }
+    Ok(c)
+}
+
+/// [`options_to_proto`], encoded (what the Python package's grpcio client sends).
+pub fn options_proto_bytes(task: &str, options: &Value) -> Result<Vec<u8>, ConfigError> {
+    Ok(prost::Message::encode_to_vec(&options_to_proto(task, options)?))
 }
 
 /// A resolved configuration on the wire.
@@ -253,4 +333,52 @@ pub fn input_from_proto(input: Option<&pb::simulate_request::Input>) -> Result<I
     };
     profile.validate().map_err(|e| Status::invalid_argument(e.to_string()))?;
     Ok(profile)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every option, sent as the Python package sends it, reaches the server as the same
+    /// configuration the in-process backend resolves; a bad one is refused with its message.
+    #[test]
+    fn options_survive_the_wire_and_bad_ones_are_refused_by_the_engine_parser() {
+        let cases = [
+            ("TipIn-v0", json!({})),
+            ("TipIn-v0", json!(null)),
+            (
+                "TipIn-v0",
+                json!({"params": {"Ks": 9000.0, "Jt": 1.5}, "noise": 0.5, "delay_steps": 2, "lag_tau": 0.03,
+                       "control_period": 0.02, "episode_seconds": 1.5, "substep": 0.0005, "compensator": true,
+                       "omega_b": 30.0, "noop_model": true, "observe": "full", "autoreset_mode": "same_step",
+                       "reward_weights": {"jerk": 2.0, "torque_rate": 0.0},
+                       "scenario": {"t0": 0.1, "t1": 0.4, "onset": 0.2, "zeta": 0.7, "omega_n": 20.0}}),
+            ),
+            (
+                "TipInRobust-v0",
+                json!({"randomize": {"Ks": [0.8, 1.2], "mv": [0.9, 1.0]}, "noise": {"accel": 0.1},
+                       "autoreset_mode": "disabled", "observe": "default"}),
+            ),
+            ("SpeedTracking-v1", json!({"scenario": {"points": [[0.0, 5.0], [2.0, 8.0]]}, "delay_steps": 0})),
+        ];
+        for (task, opts) in cases {
+            let wire = config_to_json(Some(&options_to_proto(task, &opts).unwrap())).unwrap();
+            let (a, b) = (TaskConfig::from_json(task, &opts).unwrap(), TaskConfig::from_json(task, &wire).unwrap());
+            assert_eq!(a.to_json(), b.to_json(), "{task} {opts}");
+            assert!(
+                !options_proto_bytes(task, &opts).unwrap().is_empty() || opts.as_object().is_none_or(|m| m.is_empty())
+            );
+        }
+        for (task, bad) in [
+            ("TipIn-v0", json!({"colour": 1})),
+            ("TipIn-v0", json!({"lag_tau": "slow"})),
+            ("TipIn-v0", json!({"reward_weights": {"speed": 1.0}})),
+            ("TipIn-v0", json!({"scenario": {"t0": 0.1}})),
+            ("TipIn-v0", json!({"delay_steps": 101})),
+            ("Nope-v0", json!({})),
+        ] {
+            let want = TaskConfig::from_json(task, &bad).unwrap_err().to_string();
+            assert_eq!(options_to_proto(task, &bad).unwrap_err().to_string(), want);
+        }
+    }
 }

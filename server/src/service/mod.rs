@@ -19,6 +19,7 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use self::convert::{config_to_json, input_from_proto, spec_to_proto};
+pub use self::convert::{options_proto_bytes, options_to_proto};
 use self::registry::Entry;
 pub use self::registry::Registry;
 pub use self::server::{ServeOptions, TlsIdentity, serve, serve_on, shutdown_signal};
@@ -27,7 +28,7 @@ use crate::batch::{BatchEnv, INFO_LEN, StepBuffers};
 use crate::client::RoundTrips;
 use crate::proto as pb;
 use crate::proto::driveline_env_server::DrivelineEnv;
-use crate::tasks::{INFO_FIELDS, TaskConfig, info_index};
+use crate::tasks::{TaskConfig, info_selection};
 use crate::tensor::{f32_tensor, f32_values, f64_tensor, step_response};
 
 /// The service: shared state only.
@@ -117,20 +118,8 @@ fn step_batch(entry: &Entry, req: pb::StepRequest) -> Result<pb::StepResponse, S
 /// them. Each field at most once, so a response is never larger than the full one.
 fn info_columns(selection: Option<&pb::InfoSelection>) -> Result<Option<Vec<usize>>, Status> {
     let Some(selection) = selection else { return Ok(None) };
-    let mut columns = Vec::with_capacity(selection.fields.len().min(INFO_LEN));
-    for name in &selection.fields {
-        let Some(c) = info_index(name) else {
-            let known: Vec<&str> = INFO_FIELDS.iter().map(|f| f.0).collect();
-            return Err(Status::invalid_argument(format!(
-                "info.fields: unknown info field {name:?} (known: {})",
-                known.join(", ")
-            )));
-        };
-        if columns.contains(&c) {
-            return Err(Status::invalid_argument(format!("info.fields: {name:?} is selected twice")));
-        }
-        columns.push(c);
-    }
+    let columns =
+        info_selection(&selection.fields).map_err(|e| Status::invalid_argument(format!("info.fields: {e}")))?;
     Ok(Some(columns))
 }
 
@@ -356,8 +345,8 @@ impl DrivelineEnv for DrivelineService {
         let cfg = crate::sim::SimConfig {
             params,
             kind: if req.linear { crate::model::ModelKind::Linear } else { crate::model::ModelKind::Nonlinear },
-            duration: if req.duration == 0.0 { 5.0 } else { req.duration },
-            rate: if req.rate == 0.0 { 1000.0 } else { req.rate },
+            duration: if req.duration == 0.0 { crate::sim::DEFAULT_DURATION } else { req.duration },
+            rate: if req.rate == 0.0 { crate::sim::DEFAULT_RATE } else { req.rate },
             ..Default::default()
         };
         if cfg.duration * cfg.rate > 10_000_000.0 {

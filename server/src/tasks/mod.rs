@@ -170,6 +170,23 @@ pub fn info_index(name: &str) -> Option<usize> {
     INFO_FIELDS.iter().position(|f| f.0 == name)
 }
 
+/// The columns of a selection of info fields by name, each at most once (so a selection is
+/// never larger than all of them); `Err` says what is wrong. Every front end validates here.
+pub fn info_selection<S: AsRef<str>>(names: &[S]) -> Result<Vec<usize>, String> {
+    let mut columns = Vec::with_capacity(names.len().min(INFO_FIELDS.len()));
+    for name in names.iter().map(AsRef::as_ref) {
+        let Some(c) = info_index(name) else {
+            let known: Vec<&str> = INFO_FIELDS.iter().map(|f| f.0).collect();
+            return Err(format!("unknown info field {name:?} (known: {})", known.join(", ")));
+        };
+        if columns.contains(&c) {
+            return Err(format!("info field {name:?} is selected twice"));
+        }
+        columns.push(c);
+    }
+    Ok(columns)
+}
+
 /// The observation channels of `task` under `observe`.
 pub fn channels(family: Family, observe: Observe) -> Vec<Channel> {
     let mut out: Vec<Channel> = match family {

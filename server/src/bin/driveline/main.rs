@@ -145,10 +145,10 @@ struct SimulateArgs {
     #[arg(long, value_name = "S", requires = "step")]
     ramp: Option<f64>,
     /// Simulated time [s].
-    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    #[arg(long, value_name = "S", default_value_t = driveline::sim::DEFAULT_DURATION)]
     duration: f64,
     /// Output samples per second [Hz].
-    #[arg(long, value_name = "HZ", default_value_t = 1000.0)]
+    #[arg(long, value_name = "HZ", default_value_t = driveline::sim::DEFAULT_RATE)]
     rate: f64,
     /// Simulate the linearised twin (linear clutch Kcl and backlash Kbl springs).
     #[arg(long)]
