@@ -1,13 +1,18 @@
 """Every performance figure of the engine with its baseline from the same run, as one table.
 
-    .venv/bin/python py_env/benchmarks/bench_perf.py [--quick] [--out results/performance.md]
+    .venv/bin/python py_env/benchmarks/bench_perf.py [--quick | --smoke] [--out results/performance.md]
 
 (`make bench-perf`). One env-step = one instance advanced by one 10 ms control period of
 TipIn-v0 (compensator off unless stated), random actions in [−1, 1] (what exploration does;
 they cross the lash often, the engine's slow path). Baselines, all in this process: the NumPy
-implementation (``numpy_driveline.py``, RK4 at 0.2 ms, its largest stable step, plant only),
-a per-instance Python Gymnasium env of the same model (``python_gym_driveline.py``) in
-Gymnasium's ``SyncVectorEnv``, and the in-process engine for the gRPC figures.
+env-step (``numpy_tipin.py``: the work of an env-step, the plant over the period by RK4 at
+0.2 ms, its largest stable step, the ten 1 kHz reward samples and the observation, vectorised
+over N; ``tests/test_bench_numpy.py`` holds it to the engine's rewards and observations), the
+NumPy plant alone (``numpy_driveline.py``, the same RK4, context), a per-instance Python
+Gymnasium env of the same model (``python_gym_driveline.py``) in Gymnasium's
+``SyncVectorEnv``, and the in-process engine for the gRPC figures. The engine's ratios against
+the NumPy baselines are reported without a target (the former ≥ 100× against the plant alone is
+retired, docs/performance-log.md 2026-12-22).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 from numpy_driveline import NumpyDriveline  # noqa: E402
+from numpy_tipin import NumpyTipIn  # noqa: E402
 from python_gym_driveline import PyTipInEnv  # noqa: E402
 
 import driveline_env  # noqa: E402
@@ -96,6 +102,14 @@ def numpy_rate(n: int, t: float) -> float:
     base = NumpyDriveline(n)
     te = np.random.default_rng(0).uniform(-100, 400, (32, n))
     return rate(lambda k: base.step(te[k % 32]), n, t)
+
+
+def numpy_env_rate(n: int, t: float) -> float:
+    """env-steps/s of the NumPy env-step peer (``numpy_tipin.py``) under the engine's actions."""
+    peer = NumpyTipIn(n)
+    peer.reset()
+    acts = random_actions(n)
+    return rate(lambda k: peer.step(acts[k % 32]), n, t)
 
 
 def rss_bytes() -> int:
@@ -196,10 +210,10 @@ def cpu_model() -> str:
     return name
 
 
-def machine_scaling() -> float:
+def machine_scaling(loops: int = 6_000_000) -> float:
     """Throughput of 2 compute-bound processes against 1 (a scalar pure-Python loop, no memory
     traffic, best of 3): the ceiling this machine's second core gives any workload."""
-    code = "import time\nt = time.perf_counter()\nx = 0.0\nfor i in range(6_000_000): x = x * 0.999999 + 1.0\n"
+    code = f"import time\nt = time.perf_counter()\nx = 0.0\nfor i in range({loops}): x = x * 0.999999 + 1.0\n"
     code += "print(time.perf_counter() - t)"
 
     def wall(k: int) -> float:
@@ -211,7 +225,9 @@ def machine_scaling() -> float:
     return 2 * one / two
 
 
-def ppo_env_fraction(timesteps: int, info_fields: tuple[str, ...] | None = None) -> tuple[float, float]:
+def ppo_env_fraction(
+    timesteps: int, info_fields: tuple[str, ...] | None = None, n_steps: int = 256
+) -> tuple[float, float]:
     """(fraction of PPO's wall time spent inside the env, wall seconds) for 64 envs."""
     import torch
     from stable_baselines3 import PPO
@@ -242,7 +258,7 @@ def ppo_env_fraction(timesteps: int, info_fields: tuple[str, ...] | None = None)
             Timed.spent += time.perf_counter() - t0
 
     env = Timed(DrivelineVecEnv("TipIn-v0", n_envs=64, seed=0, info_fields=info_fields))
-    model = PPO("MlpPolicy", env, n_steps=256, batch_size=1024, n_epochs=10, seed=0, device="cpu", verbose=0)
+    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=1024, n_epochs=10, seed=0, device="cpu", verbose=0)
     start = time.perf_counter()
     model.learn(timesteps)
     wall = time.perf_counter() - start
@@ -253,9 +269,12 @@ def ppo_env_fraction(timesteps: int, info_fields: tuple[str, ...] | None = None)
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="short timings, small PPO run, 100 k instances for memory")
+    ap.add_argument(
+        "--smoke", action="store_true", help="every row for a moment (a test of the script; the figures mean nothing)"
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "performance.md")
     a = ap.parse_args()
-    t = 0.5 if a.quick else 2.0
+    t = 0.02 if a.smoke else 0.5 if a.quick else 2.0
     rows: list[tuple[str, str, str, str, bool | None]] = []
 
     def row(figure: str, value: str, target: str, baseline: str, met: bool | None) -> None:
@@ -264,15 +283,25 @@ def main() -> int:
 
     for n in (1024, 4096):
         v = best(lambda each, n=n: vector_rate(n, each), 1.5 * t)
+        e = best(lambda each, n=n: numpy_env_rate(n, each), 1.5 * t)
         b = best(lambda each, n=n: numpy_rate(n, each), 1.5 * t)
         row(
             f"DrivelineVectorEnv N={n}, both cores",
             f"{v / 1e6:.2f} M steps/s",
             "≥ 10 M",
-            f"NumPy {b / 1e6:.3f} M",
+            f"NumPy env-step {e / 1e6:.3f} M, NumPy plant only {b / 1e6:.3f} M",
             v >= 1e7,
         )
-        row(f"… vs NumPy RK4 baseline, N={n}", f"{v / b:.0f}×", "≥ 100×", "same run", v / b >= 100)
+        # The like-for-like ratio: an env-step's work on both sides (no target: the former
+        # ≥ 100× against the plant alone is retired).
+        row(
+            f"… vs NumPy env-step (plant, 1 kHz reward samples, observation), N={n}",
+            f"{v / e:.0f}×",
+            "—",
+            "same run",
+            None,
+        )
+        row(f"… vs NumPy RK4 plant only (context), N={n}", f"{v / b:.0f}×", "—", "same run", None)
     noop = best(lambda each: vector_rate(4096, each, noop_model=True), 1.5 * t)
     row(
         "framework overhead (noop_model), N=4096",
@@ -291,7 +320,7 @@ def main() -> int:
         target = "≥ 1.8×" if n >= 1024 else "no loss (≥ 0.95×)"
         ok = two / one >= (1.8 if n >= 1024 else 0.95)
         row(f"thread scaling 1 → 2, N={n}", f"{two / one:.2f}×", target, f"1 thread {one / 1e6:.2f} M/s", ok)
-    ceiling = machine_scaling()
+    ceiling = machine_scaling(100_000 if a.smoke else 6_000_000)
     row(
         "machine ceiling: 2 compute-bound processes vs 1 (scalar loop, no memory traffic)",
         f"{ceiling:.2f}×",
@@ -369,7 +398,7 @@ def main() -> int:
         f"loopback; unary Step through grpcio (?stream=0) {g['rtt_1_us_grpcio']:.0f} µs",
         g["rtt_1_us"] <= 100,
     )
-    n_mem = 100_000 if a.quick else 1_000_000
+    n_mem = 10_000 if a.smoke else 100_000 if a.quick else 1_000_000
     per = memory_per_instance(n_mem)
     row(
         f"memory per instance (RSS growth, N={n_mem:,}, incl. step outputs)",
@@ -378,9 +407,9 @@ def main() -> int:
         f"1 M → {per * 1e6 / 2**30:.2f} GiB",
         per * 1e6 <= 2**30,
     )
-    steps = 20_000 if a.quick else 200_000
+    steps, n_steps = (1_024, 16) if a.smoke else (20_000, 256) if a.quick else (200_000, 256)
     for fields, label in ((None, "all info fields"), ((), "info_fields=()")):
-        frac, wall = ppo_env_fraction(steps, fields)
+        frac, wall = ppo_env_fraction(steps, fields, n_steps)
         row(
             f"PPO {steps // 1000} k steps, 64 envs ({label}): time inside the env",
             f"{frac:.1%}",
@@ -393,7 +422,8 @@ def main() -> int:
     lines = [
         "# Performance",
         "",
-        f"`make bench-perf` ({'--quick, ' if a.quick else ''}{machine}; {time.strftime('%Y-%m-%d')}).",
+        f"`make bench-perf` ({'--smoke, ' if a.smoke else '--quick, ' if a.quick else ''}{machine}; "
+        f"{time.strftime('%Y-%m-%d')}).",
         "",
         "| figure | value | target | baseline / context (same run) | met |",
         "|---|---|---|---|---|",
