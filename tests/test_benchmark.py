@@ -69,6 +69,20 @@ def test_committed_agents_reproduce_their_cards(card: Path) -> None:
 
     base = evaluate(PassThrough.for_env, c["task"], ev["episodes"], seed=ev["seed"], **c["options"])
     assert s.reward > base.reward
+    # Every training seed's model is kept and reproduces its own record; the committed one is the
+    # median of the seeds' evaluations, never the best of several.
+    seeds = c.get("seeds", [])
+    assert [x["seed"] for x in seeds].count(c["seed"]) == (1 if seeds else 0)
+    for rec in seeds:
+        if rec["seed"] == c["seed"]:
+            assert rec["evaluation"]["reward"] == pytest.approx(ev["reward"], rel=1e-12)
+            continue
+        other = load_agent(card.parent, rec["seed"])
+        got = evaluate(lambda v, a=other: a, c["task"], ev["episodes"], seed=ev["seed"], **c["options"])
+        assert got.reward == pytest.approx(rec["evaluation"]["reward"], rel=1e-6), rec["seed"]
+    rewards = sorted(x["evaluation"]["reward"] for x in seeds)
+    if len(rewards) > 1:
+        assert ev["reward"] == rewards[(len(rewards) - 1) // 2]
 
 
 def test_designs_run_on_their_family_and_mpc_reports_its_step_time(tmp_path: Path) -> None:
@@ -89,3 +103,18 @@ def test_designs_run_on_their_family_and_mpc_reports_its_step_time(tmp_path: Pat
     assert 0 < t["single"]["median"] <= t["single"]["p99"]
     benchmark.write(res, tmp_path)
     assert "## Time of a control step" in (tmp_path / "benchmark.md").read_text()
+
+
+def test_pooled_training_seeds_pair_each_seed_with_the_bound() -> None:
+    # A row pooling k training seeds holds its random episodes k times over, then the named cases;
+    # each copy is scored against the same episodes' PassThrough and bound rewards.
+    named = {"case": {}}
+    bound = {"suite": {"first_seed": benchmark.SUITE_SEED, "passthrough": [-10.0, -20.0, -5.0]},
+             "rewards": [-2.0, -4.0, -1.0], "scenarios": 3, "named": named, "task": "TipIn-v0"}  # fmt: skip
+    base = {"controller": "PassThrough", "compensator": False, "task": "TipIn-v0", "scenarios": 3,
+            "named": named, "rewards": [-10.0, -20.0, -5.0]}  # fmt: skip
+    agent = {**base, "controller": "agent", "training_seeds": 2, "rewards": [-6.0, -12.0, -6.0, -20.0, -3.0]}
+    rows = benchmark.add_bound([base, agent], {"TipIn-v0": bound}, 2)
+    assert rows[-1] is bound
+    np.testing.assert_allclose(rows[1]["scores"], [0.5, 0.5, 0.5, 0.0, 0.5])
+    assert benchmark._tiled([1.0, 2.0, 9.0], 1, 3) == [1.0, 2.0, 1.0, 2.0, 1.0, 2.0, 9.0]

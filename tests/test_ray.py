@@ -4,11 +4,15 @@ run's table exactly."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from driveline_agents import benchmark, ray_utils
+
+ROOT = Path(__file__).resolve().parents[1]
 
 #: A tiny PPO iteration: fragments of 32 steps, one epoch, and episodes of 0.2 s (20 steps, from
 #: env_config) so that every instance ends one within the steps it samples.
@@ -18,7 +22,7 @@ ray = pytest.importorskip("ray", reason="the [ray] extra is not installed")
 
 
 def test_ray_benchmark_equals_the_serial_one(tmp_path: Path) -> None:
-    tasks, names = ["TipIn-v0", "SpeedTrackingRobust-v0"], ["PassThrough", "PID", "ppo_tipin_s0"]
+    tasks, names = ["TipIn-v0", "SpeedTrackingRobust-v0"], ["PassThrough", "PID", "ppo_tipin"]
     # Two seed blocks per cell: the (cell, block) tasks come back from Ray in any order.
     serial = benchmark.run(tasks, names, episodes=2, backend=None, progress=False, seeds=2)
     parallel = benchmark.run(tasks, names, episodes=2, backend=None, progress=False, ray_address="local", seeds=2)
@@ -138,3 +142,27 @@ def test_local_start_is_retried_when_ray_misses_a_startup_wait(monkeypatch) -> N
     with pytest.raises(RuntimeError, match="another failure"):
         ray_utils.init(num_cpus=1)
     assert calls == [{"num_cpus": 1}]
+
+
+def _command(tmp_path: Path, module: str, *args: str) -> subprocess.CompletedProcess:
+    """``python -m driveline_agents.MODULE ARGS`` as a user runs it (the module is ``__main__``)."""
+    cmd = [sys.executable, "-m", f"driveline_agents.{module}", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+
+
+def test_ray_commands_run_through_their_entry_points(tmp_path: Path) -> None:
+    # Run as __main__, the benchmark's remote cells once referred to __main__'s helpers, which a
+    # Ray worker cannot resolve; importing the module (as the tests above do) hid it.
+    p = _command(tmp_path, "benchmark", "--ray", "--tasks", "TipIn-v0", "--controllers", "PassThrough", "PID",
+                 "--episodes", "2", "--no-bound", "--no-progress", "--out", str(tmp_path / "bench"))  # fmt: skip
+    assert p.returncode == 0, p.stderr[-3000:]
+    rows = json.loads((tmp_path / "bench" / "benchmark.json").read_text())
+    assert {(r["controller"], r["compensator"]) for r in rows} == {
+        (c, x) for c in ("PassThrough", "PID") for x in (0, 1)
+    }
+    p = _command(tmp_path, "train", "--ray", "--ray-workers", "2", "--seed", "0", "1", "--timesteps", "256",
+                 "--n-envs", "8", "--eval-episodes", "2", "--hp", "n_steps=32",
+                 "--out", str(tmp_path / "sweep"))  # fmt: skip
+    assert p.returncode == 0, p.stderr[-3000:]
+    rows = json.loads((tmp_path / "sweep" / "sweep.json").read_text())
+    assert [r["name"] for r in rows] == ["ppo_tipin_s0", "ppo_tipin_s1"]

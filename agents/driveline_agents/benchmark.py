@@ -190,12 +190,34 @@ def controllers(
         agent = load_agent(card.parent)
         bound = bool(c["options"].get("compensator", False))
         out[c["name"]] = (lambda v, agent=agent: agent, bound, family(c["task"]))
+        for seed in other_seeds(c):
+            other = load_agent(card.parent, seed)
+            out[seed_variant(c["name"], seed)] = (lambda v, agent=other: agent, bound, family(c["task"]))
     return out
 
 
-def cells(tasks: list[str], names: list[str] | None) -> list[tuple[str, str, bool]]:
+def other_seeds(card: dict[str, Any]) -> list[int]:
+    """The training seeds of an agent besides its committed (median) one, whose models the
+    benchmark also scores: a row pools every training seed's episodes."""
+    return [int(s["seed"]) for s in card.get("seeds", []) if int(s["seed"]) != int(card["seed"])]
+
+
+def seed_variant(name: str, seed: int) -> str:
+    """The table key of an agent's other training seed (never a row of its own)."""
+    return f"{name}#seed{seed}"
+
+
+def _variants(name: str, table: dict[str, Any]) -> list[str | None]:
+    """The models a row runs: its own (None), then its other training seeds'."""
+    prefix = f"{name}#seed"
+    return [None, *(k for k in table if k.startswith(prefix))]
+
+
+def cells(
+    tasks: list[str], names: list[str] | None, designs: str = "agents/designs", models: str = "agents/models"
+) -> list[tuple[str, str, bool]]:
     """The (controller, task, compensator) cells of a run, in table order."""
-    table = controllers()
+    table = {k: v for k, v in _table(designs, models).items() if "#seed" not in k}
     if names:
         unknown = [n for n in names if n not in table]
         if unknown:
@@ -225,21 +247,24 @@ def run_cell(
     backend: str | None,
     designs: str = "agents/designs",
     models: str = "agents/models",
+    variant: str | None = None,
 ) -> dict[str, Any]:
     """One cell: seed block ``block`` of a (controller, task, compensator) suite, i.e. the random
     scenarios seeded ``SUITE_SEED + block * episodes`` … ``SUITE_SEED + (block + 1) * episodes - 1``,
-    plus the named cases in block 0. A pure function of its arguments (every episode is seeded), so any process, local
-    or on a Ray worker, gives the same numbers; ``combine`` pools the blocks."""
+    plus the named cases in block 0 (``variant``: another training seed of an agent, see
+    ``seed_variant``, on the random scenarios only). A pure function of its arguments (every
+    episode is seeded), so any process, local or on a Ray worker, gives the same numbers;
+    ``combine`` pools the blocks."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        make = _table(designs, models)[name][0]
+        make = _table(designs, models)[variant or name][0]
         fam = family(task)
         opts: dict[str, Any] = {"compensator": comp, "backend": backend}
         batch_times: list[float] = []
         single_times: list[float] = []
         eps = run_batch(make, task, episodes, SUITE_SEED + block * episodes, batch_times, **opts)
         named = []
-        if block == 0:
+        if block == 0 and variant is None:
             for case, scenario in NAMED[fam].items():
                 named += [(case, e) for e in run_batch(make, task, 1, 0, single_times, scenario=scenario, **opts)]
     period = 0.01
@@ -249,6 +274,7 @@ def run_cell(
         "task": task,
         "compensator": comp,
         "block": block,
+        "variant": variant,
         "random": [score(e, fam, period) for e in eps],
         "named": {case: score(e, fam, period) for case, e in named},
         "solve_time": _timing(batch_times, single_times, period),
@@ -298,11 +324,21 @@ def combine(parts: list[dict[str, Any]]) -> dict[str, Any]:
         "solve_time": first.get("solve_time"),
         # Per scenario, random then named: the normalised score pairs them episode by episode.
         "rewards": [float(r["reward"]) for r in rows],
-        # The trace the response plot shows (left out of the JSON).
+        # The trace the response plot shows, and the trade-off plot's per-episode metrics (left
+        # out of the JSON).
         "_trace": first["_trace"],
+        "_random": {m: [float(r[m]) for r in random] for m in ("rms_jerk", "tracking_rmse")},
     }
-    if len(parts) > 1:
-        out["block_reward"] = [float(np.mean([r["reward"] for r in p["random"]])) for p in parts]
+    own = [p for p in parts if p.get("variant") is None]
+    if len(own) > 1:
+        out["block_reward"] = [float(np.mean([r["reward"] for r in p["random"]])) for p in own]
+    if len(own) < len(parts):
+        # An agent's training seeds pooled: each seed's IQM reward on the suite, the row's own first.
+        seeds: dict[str | None, list[float]] = {}
+        for p in parts:
+            seeds.setdefault(p.get("variant"), []).extend(r["reward"] for r in p["random"])
+        out["training_seeds"] = len(seeds)
+        out["seed_iqm_reward"] = [stats.iqm(v) for v in seeds.values()]
     return out
 
 
@@ -315,18 +351,25 @@ def run(
     ray_address: str | None = None,
     ray_workers: int | None = None,
     seeds: int = 1,
+    models: str = "agents/models",
 ) -> list[dict[str, Any]]:
     """Every (controller, task, compensator) cell over ``seeds`` seed blocks of ``episodes`` random
     scenarios each, serially or (``ray_address``) with every (cell, block) a Ray task: ``"local"``
-    starts a Ray cluster on this machine, anything else is a cluster address."""
+    starts a Ray cluster on this machine, anything else is a cluster address. An agent's row
+    pools its training seeds (``models``: the committed agents' directory)."""
     from tqdm import tqdm
 
     if seeds < 1 or episodes < 1:
         raise ValueError(f"episodes and seeds must be at least 1, got {episodes} and {seeds}")
-    todo = cells(tasks, names)
     # Absolute paths: Ray workers need not share the driver's working directory.
-    where = (str(Path("agents/designs").resolve()), str(Path("agents/models").resolve()))
-    args = [(*c, episodes, b, backend, *where) for c in todo for b in range(seeds)]
+    where = (str(Path("agents/designs").resolve()), str(Path(models).resolve()))
+    todo = cells(tasks, names, *where)
+    table = _table(*where)
+    # Per cell: its (training seed, seed block) parts, the row's own model first.
+    per_cell = [
+        [(*c, episodes, b, backend, *where, v) for v in _variants(c[0], table) for b in range(seeds)] for c in todo
+    ]
+    args = [a for cell in per_cell for a in cell]
     if ray_address is None:
         parts = [run_cell(*a) for a in tqdm(args, desc="benchmark", disable=not progress)]
     else:
@@ -341,7 +384,11 @@ def run(
         parts = [None] * len(args)
         for i, part in zip(order, done, strict=True):
             parts[i] = part
-    return [combine(parts[k * seeds : (k + 1) * seeds]) for k in range(len(todo))]
+    out, i = [], 0
+    for cell in per_cell:
+        out.append(combine(parts[i : i + len(cell)]))
+        i += len(cell)
+    return out
 
 
 def _episode_steps(task: str) -> int:
@@ -381,16 +428,18 @@ def plot(results: list[dict[str, Any]], out: Path) -> list[Path]:
         fig.savefig(p)
         plt.close(fig)
         paths.append(p)
-        fig, ax = plt.subplots(figsize=(6.5, 4.5), dpi=110)
+        fig, ax = plt.subplots(figsize=(7, 5), dpi=110)
         for r in rows:
-            ax.plot(r["mean"]["tracking_rmse"], r["mean"]["rms_jerk"], "o" if r["compensator"] else "s")
-            ax.annotate(
-                f"{r['controller']}{'+c' if r['compensator'] else ''}",
-                (r["mean"]["tracking_rmse"], r["mean"]["rms_jerk"]),
-                fontsize=6,
-            )
-        ax.set_xlabel("tracking RMSE")
-        ax.set_ylabel("RMS jerk [m/s³]")
+            # IQM over the random episodes with its 95 % bootstrap interval, on both axes.
+            per = r.get("_random", {})
+            if not per.get("rms_jerk"):
+                continue
+            (xm, xl, xh), (ym, yl, yh) = (stats.iqm_interval(per[m], reps=2000) for m in ("tracking_rmse", "rms_jerk"))
+            ax.errorbar(xm, ym, xerr=[[xm - xl], [xh - xm]], yerr=[[ym - yl], [yh - ym]],
+                        fmt="o" if r["compensator"] else "s", ms=4, lw=0.8, capsize=2)  # fmt: skip
+            ax.annotate(f"{r['controller']}{'+c' if r['compensator'] else ''}", (xm, ym), fontsize=6)
+        ax.set_xlabel("tracking RMSE (IQM, 95 % CI)")
+        ax.set_ylabel("RMS jerk [m/s³] (IQM, 95 % CI)")
         ax.set_title(f"{task}: jerk vs tracking (o: with compensator, □: without)")
         ax.grid(alpha=0.3)
         fig.tight_layout()
@@ -470,9 +519,18 @@ def add_bound(results: list[dict[str, Any]], bound: dict[str, dict[str, Any]], e
         if b is not None:
             rows = [*rows, b]
             for r in rows:
-                r["scores"] = [float(x) for x in normalised(r["rewards"], b["suite"]["passthrough"], b["rewards"])]
+                # A row pooling k training seeds has its random episodes k times over.
+                k = r.get("training_seeds", 1)
+                pt, bd = (_tiled(x, len(b["named"]), k) for x in (b["suite"]["passthrough"], b["rewards"]))
+                r["scores"] = [float(x) for x in normalised(r["rewards"], pt, bd)]
         out += rows
     return out
+
+
+def _tiled(rewards: list[float], named: int, k: int) -> list[float]:
+    """Per-scenario rewards (random, then ``named`` named cases) with the random part ``k`` times."""
+    cut = len(rewards) - named
+    return list(rewards[:cut]) * k + list(rewards[cut:])
 
 
 #: A random episode's PassThrough → bound gap is floored at this fraction of the suite's median gap.

@@ -69,6 +69,22 @@ def cluster(address: str, workers: int | None = None) -> Iterator[Any]:
             ray.shutdown()
 
 
+def importable(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` itself, or, if it was defined in a module run as ``__main__`` (``python -m
+    driveline_agents.benchmark``), the same function imported under the module's real name:
+    a Ray worker unpickles ``__main__``'s functions by value, and their module-level helpers
+    (an ``lru_cache``d table) would not resolve there."""
+    import importlib
+    import sys
+
+    if getattr(fn, "__module__", None) != "__main__":
+        return fn
+    spec = getattr(sys.modules["__main__"], "__spec__", None)
+    if spec is None or not spec.name or spec.name == "__main__":
+        return fn
+    return getattr(importlib.import_module(spec.name), fn.__qualname__)
+
+
 def ray_map(
     fn: Callable[..., Any],
     args: Sequence[tuple[Any, ...]],
@@ -84,7 +100,7 @@ def ray_map(
     from tqdm import tqdm
 
     with cluster(address, workers) as ray:
-        task = ray.remote(num_cpus=num_cpus)(fn)
+        task = ray.remote(num_cpus=num_cpus)(importable(fn))
         refs = [task.remote(*a) for a in args]
         pending = list(refs)
         with tqdm(total=len(refs), desc=f"{desc} (ray)", disable=not progress) as bar:

@@ -13,24 +13,13 @@ PBT) can act on; the final report holds the evaluation.
 
 from __future__ import annotations
 
-import inspect
 import itertools
 import json
 import re
 from pathlib import Path
 from typing import Any
 
-from driveline_agents.train import ALGOS
-
-
-def _accepted(algo: str) -> set[str]:
-    """The hyper-parameters ``algo``'s constructor takes from the command line (``action_noise``:
-    only TD3's, as its noise's std; see ``train.make_model``)."""
-    import stable_baselines3 as sb3
-
-    cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
-    fixed = {"self", "policy", "env", "seed", "device", "verbose", "tensorboard_log"}
-    return set(inspect.signature(cls.__init__).parameters) - fixed - (set() if algo == "td3" else {"action_noise"})
+from driveline_agents.train import ALGOS, accepted_hp
 
 
 def trial_name(task: str, algo: str, compensator: bool, seed: int, hp: dict[str, Any]) -> str:
@@ -64,7 +53,7 @@ def grid(
     if bad:
         raise ValueError(f"unknown algorithms {bad}; known: {', '.join(ALGOS)}")
     for a in algos:
-        unknown = sorted((set(hp_grid) | set(hp)) - _accepted(a))
+        unknown = sorted((set(hp_grid) | set(hp)) - accepted_hp(a))
         if unknown:
             raise ValueError(f"{a} takes no hyper-parameters {unknown}")
     keys = list(hp_grid)
@@ -128,13 +117,13 @@ def _metrics(card: dict[str, Any]) -> dict[str, float]:
 
 def fixed_args(
     task: str,
-    timesteps: int,
+    timesteps: int | None,
     out: Path,
-    n_envs: int = 16,
+    n_envs: int | None = None,
     backend: str | None = None,
     eval_episodes: int = 32,
     options: dict[str, Any] | None = None,
-    residual: float = 0.0,
+    residual: float | None = None,
     report_freq: int = 10_000,
 ) -> dict[str, Any]:
     """What every trial of a sweep shares (``run_trial``'s second argument)."""
@@ -156,7 +145,7 @@ def fixed_args(
 def sweep(
     task: str,
     trials: list[dict[str, Any]],
-    timesteps: int,
+    timesteps: int | None,
     out: Path,
     *,
     ray_address: str | None = None,
@@ -191,11 +180,11 @@ def _tune(
 ) -> list[dict[str, Any]]:
     from ray import tune
 
-    from driveline_agents.ray_utils import cluster
+    from driveline_agents.ray_utils import cluster, importable
 
     with cluster(address, workers):
         tuner = tune.Tuner(
-            tune.with_resources(_tune_trainable, {"cpu": 1}),
+            tune.with_resources(importable(_tune_trainable), {"cpu": 1}),
             param_space={"trial": tune.grid_search(trials), "fixed": fixed},
             # No metric here: progress reports carry reward_per_step, only the last the evaluation.
             tune_config=tune.TuneConfig(
