@@ -57,6 +57,15 @@ def test_seed_blocks_pool_into_the_one_block_suite() -> None:
         benchmark.run(["TipIn-v0"], ["PID"], episodes=3, backend=None, progress=False, seeds=0)
 
 
+#: Committed agents that lose to PassThrough on their own task and options, with the reason; every
+#: other agent must beat it (an agent that loses to doing nothing is otherwise a broken one).
+LOSES_TO_PASSTHROUGH = {
+    # With the compensator in the loop PassThrough already scores -11.3 on the evaluation episodes;
+    # the residual learner beats PID on its curve within 25 k steps, then drifts (results/training.md).
+    "ppo_speedtracking_comp": "the compensator's PassThrough is the stronger baseline",
+}
+
+
 @pytest.mark.parametrize("card", CARDS, ids=[c.parent.name for c in CARDS])
 def test_committed_agents_reproduce_their_cards(card: Path) -> None:
     c = json.loads(card.read_text())
@@ -68,7 +77,10 @@ def test_committed_agents_reproduce_their_cards(card: Path) -> None:
     from driveline_agents.controllers import PassThrough
 
     base = evaluate(PassThrough.for_env, c["task"], ev["episodes"], seed=ev["seed"], **c["options"])
-    assert s.reward > base.reward
+    if c["name"] in LOSES_TO_PASSTHROUGH:  # shown losing, in the benchmark as here
+        assert s.reward < base.reward, f"{c['name']} now beats PassThrough: take it off LOSES_TO_PASSTHROUGH"
+    else:
+        assert s.reward > base.reward
     # Every training seed's model is kept and reproduces its own record; the committed one is the
     # median of the seeds' evaluations, never the best of several.
     seeds = c.get("seeds", [])

@@ -249,6 +249,9 @@ COVERAGE: dict[str, Run | Help | Elsewhere | Package | Make] = {
         append=("--out", "train"),
         why="300 steps (one rollout), into the temporary directory",
     ),
+    "python -m driveline_agents.hpo": Elsewhere(
+        "tests/test_hpo.py::test_search_writes_a_zoo_entry_through_the_command", "2 trials of 200 steps"
+    ),
     "make fuzz": Make(
         {"": Elsewhere("fuzz/tests/corpus.rs", "cargo-fuzz needs minutes; make test replays the corpus")},
     ),

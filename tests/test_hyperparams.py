@@ -67,6 +67,7 @@ def test_zoo_conventions(tmp_path: Path) -> None:
     assert e.n_envs == 4 and e.n_timesteps == 200_000 and e.residual == 40.0
     assert e.normalize == {"norm_obs": True, "norm_reward": False}
     assert e.hp["learning_rate"](0.5) == pytest.approx(5e-4)  # the Zoo's linear schedule
+    assert e.hp["learning_rate"](-0.01) == 0.0  # past n_timesteps (the last rollout's update): not uphill
     assert e.hp["policy_kwargs"]["net_arch"] == [32, 32] and e.hp["action_noise"] == 0.3
     assert "n_envs" not in e.hp and "env_wrapper" not in e.hp
     for bad, msg in [

@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -265,11 +265,19 @@ def main(argv: list[str] | None = None) -> int:
             kw["curve_episodes"] = a.curve_episodes
         futures = [pool.submit(_train_one, r, s, str(a.work), scale, 1, kw) for r, s in jobs]
         # Each run is committed as soon as its seeds are done: a cut-off campaign keeps them.
-        for r in sorted(runs, key=lambda r: max(i for i, (run, _) in enumerate(jobs) if run is r)):
-            mine = [f.result() for (run, _), f in zip(jobs, futures, strict=True) if run is r]
-            cards.append(commit(r, mine, a.work, a.models))
-            rewards = [round(c["evaluation"]["reward"], 3) for c in mine]
-            print(f"{r.name}: seeds' rewards {rewards}, committed seed {cards[-1]['seed']}", flush=True)
+        pending = list(runs)
+        while pending:
+            for r in [
+                r for r in pending if all(f.done() for (run, _), f in zip(jobs, futures, strict=True) if run is r)
+            ]:
+                pending.remove(r)
+                mine = [f.result() for (run, _), f in zip(jobs, futures, strict=True) if run is r]
+                cards.append(commit(r, mine, a.work, a.models))
+                rewards = [round(c["evaluation"]["reward"], 3) for c in mine]
+                print(f"{r.name}: seeds' rewards {rewards}, committed seed {cards[-1]['seed']}", flush=True)
+            left = [f for f in futures if not f.done()]
+            if left and pending:
+                wait(left, return_when=FIRST_COMPLETED)
     # The table covers every committed run (those trained now and the others' cards).
     trained = {c["name"] for c in cards}
     for r in RUNS:

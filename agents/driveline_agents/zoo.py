@@ -89,10 +89,13 @@ def _eval_kwargs(text: str, where: str) -> dict[str, Any]:
 
 
 def _schedule(value: Any) -> Any:
-    """The Zoo's ``lin_X``: X decaying linearly to 0 over training."""
+    """The Zoo's ``lin_X``: X decaying linearly to 0 over training, and 0 after it. SB3's progress
+    goes below 0 when the last rollout ends past ``n_timesteps`` (1 007 616 steps of 8192-step
+    rollouts for 1 M): the Zoo's plain ``progress * X`` then makes the last update's learning rate
+    negative, a step uphill that cost the committed agents up to half their reward."""
     if isinstance(value, str) and value.startswith("lin_"):
         start = float(value[4:])
-        return lambda progress_remaining: progress_remaining * start
+        return lambda progress_remaining: max(progress_remaining, 0.0) * start
     return value
 
 

@@ -4,6 +4,8 @@
 # --timesteps 300000: results/hpo/ppo_TipIn-v0.json); the other tasks reuse TipIn-v0's values (no search
 # of their own). Two changes after the search: the learning rate decays linearly to 0 and training stops at
 # 1 M steps (at a constant rate the held-out reward peaked near 400 k steps and fell by half to 2 M).
+# SpeedTracking-v1 stops at 500 k: its learning curves (held-out episodes, not the evaluation's) peaked
+# there and fell to 1 M. driveline_agents holds lin_ at 0 past n_timesteps (the Zoo's goes negative).
 driveline_env/TipIn-v0:
   n_envs: 32
   policy: 'MlpPolicy'
@@ -39,7 +41,7 @@ driveline_env/TipInRobust-v0:
 driveline_env/SpeedTracking-v1:
   n_envs: 32
   policy: 'MlpPolicy'
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 5e5
   normalize: true
   env_wrapper:
     - driveline_agents.wrappers.ResidualAction: {scale: 100.0}

@@ -1,10 +1,11 @@
 # recurrentppo: RL Baselines3 Zoo format (python -m rl_zoo3.train --algo recurrentppo --env ID --gym-packages driveline_env
 # --conf-file agents/hyperparams/recurrentppo.yml), read by python -m driveline_agents.train.
-# PPO's tuned values (see ppo.yml) with an LSTM policy and 10 epochs (no search of its own).
+# PPO's tuned values (see ppo.yml) with an LSTM policy and 10 epochs (no search of its own);
+# 300 k steps, the budget of make train (about 20 min on one core: the LSTM steps per instance).
 driveline_env/TipIn-v0:
   n_envs: 32
   policy: 'MlpLstmPolicy'
-  n_timesteps: !!float 6e5
+  n_timesteps: !!float 3e5
   normalize: true
   env_wrapper:
     - driveline_agents.wrappers.ResidualAction: {scale: 100.0}
@@ -20,7 +21,7 @@ driveline_env/TipIn-v0:
 driveline_env/TipInRobust-v0:
   n_envs: 32
   policy: 'MlpLstmPolicy'
-  n_timesteps: !!float 6e5
+  n_timesteps: !!float 3e5
   normalize: true
   env_wrapper:
     - driveline_agents.wrappers.ResidualAction: {scale: 100.0}
@@ -36,7 +37,7 @@ driveline_env/TipInRobust-v0:
 driveline_env/SpeedTracking-v1:
   n_envs: 32
   policy: 'MlpLstmPolicy'
-  n_timesteps: !!float 6e5
+  n_timesteps: !!float 3e5
   normalize: true
   env_wrapper:
     - driveline_agents.wrappers.ResidualAction: {scale: 100.0}
@@ -52,7 +53,7 @@ driveline_env/SpeedTracking-v1:
 driveline_env/SpeedTrackingRobust-v1:
   n_envs: 32
   policy: 'MlpLstmPolicy'
-  n_timesteps: !!float 6e5
+  n_timesteps: !!float 3e5
   normalize: true
   env_wrapper:
     - driveline_agents.wrappers.ResidualAction: {scale: 100.0}
