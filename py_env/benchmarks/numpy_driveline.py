@@ -40,6 +40,15 @@ def derivative(x: np.ndarray, te: np.ndarray, p: dict = P) -> np.ndarray:
     )
 
 
+def rk4_step(x: np.ndarray, te: np.ndarray, h: float) -> np.ndarray:
+    """One classical RK4 step of ``h`` seconds under the held torque ``te``."""
+    k1 = derivative(x, te)
+    k2 = derivative(x + 0.5 * h * k1, te)
+    k3 = derivative(x + 0.5 * h * k2, te)
+    k4 = derivative(x + h * k3, te)
+    return x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+
+
 def accel(x: np.ndarray, p: dict = P) -> np.ndarray:
     return p["rw"] * derivative(x, np.zeros(x.shape[1]), p)[6]
 
@@ -55,10 +64,6 @@ class NumpyDriveline:
     def step(self, te: np.ndarray) -> np.ndarray:
         x, h = self.x, self.h
         for _ in range(self.substeps):
-            k1 = derivative(x, te)
-            k2 = derivative(x + 0.5 * h * k1, te)
-            k3 = derivative(x + 0.5 * h * k2, te)
-            k4 = derivative(x + h * k3, te)
-            x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+            x = rk4_step(x, te, h)
         self.x = x
         return x

@@ -21,7 +21,7 @@ observations on a fixed scenario.
 from __future__ import annotations
 
 import numpy as np
-from numpy_driveline import P, derivative, two_stage
+from numpy_driveline import P, rk4_step, two_stage
 
 LIMITS = (-100.0, 400.0)
 #: TipIn-v0's reward weights (``RewardWeights::default_for``): tracking, jerk, torque rate.
@@ -240,11 +240,7 @@ class NumpyTipIn:
         x, h, hs = self.x, self.h, self.hs
         for _ in range(self.samples):
             for _ in range(self.rk4):
-                k1 = derivative(x, cmd)
-                k2 = derivative(x + 0.5 * h * k1, cmd)
-                k3 = derivative(x + 0.5 * h * k2, cmd)
-                k4 = derivative(x + h * k3, cmd)
-                x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+                x = rk4_step(x, cmd, h)
             mid = self._advance_pedal()
             w = self.w_rigid
             q0 = w * np.abs(w)
