@@ -36,7 +36,7 @@ def test_reduced_suite_end_to_end(tmp_path: Path, server: str) -> None:
     assert len(pngs) == 4 and all(p.stat().st_size > 0 for p in pngs)
     md = (tmp_path / "benchmark.md").read_text()
     assert "## TipIn-v0" in md and "**" in md
-    assert len(json.loads((tmp_path / "benchmark.json").read_text())) == len(res)
+    assert len(benchmark.load_results(tmp_path / "benchmark.json")) == len(res)
     # The same cells through a server give the same numbers.
     remote = benchmark.run(["TipIn-v0"], ["PID"], episodes=3, backend=f"grpc://{server}", progress=False)
     here = [r for r in res if r["controller"] == "PID" and r["task"] == "TipIn-v0"]
@@ -130,3 +130,24 @@ def test_pooled_training_seeds_pair_each_seed_with_the_bound() -> None:
     assert rows[-1] is bound
     np.testing.assert_allclose(rows[1]["scores"], [0.5, 0.5, 0.5, 0.0, 0.5])
     assert benchmark._tiled([1.0, 2.0, 9.0], 1, 3) == [1.0, 2.0, 1.0, 2.0, 1.0, 2.0, 9.0]
+
+
+def test_benchmark_json_follows_its_versioned_schema(tmp_path: Path) -> None:
+    """The committed results/benchmark.json validates against benchmark_schema.json, whose name and
+    version it states; a file of another version is refused by name."""
+    import jsonschema
+
+    schema = json.loads(benchmark.SCHEMA_FILE.read_text())
+    jsonschema.Draft202012Validator.check_schema(schema)
+    data = json.loads((ROOT / "results" / "benchmark.json").read_text())
+    jsonschema.validate(data, schema)
+    assert (data["schema"], data["version"]) == (benchmark.SCHEMA, benchmark.SCHEMA_VERSION)
+    assert schema["properties"]["version"]["const"] == benchmark.SCHEMA_VERSION
+    rows = benchmark.load_results(ROOT / "results" / "benchmark.json")
+    assert {r["task"] for r in rows} == set(benchmark.TASKS)
+    (tmp_path / "old.json").write_text(json.dumps(rows))
+    with pytest.raises(ValueError, match="version 1"):
+        benchmark.load_results(tmp_path / "old.json")
+    broken = {**data, "rows": [{k: v for k, v in rows[0].items() if k != "iqm"}]}
+    with pytest.raises(jsonschema.ValidationError, match="iqm"):
+        jsonschema.validate(broken, schema)

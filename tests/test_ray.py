@@ -156,7 +156,7 @@ def test_ray_commands_run_through_their_entry_points(tmp_path: Path) -> None:
     p = _command(tmp_path, "benchmark", "--ray", "--tasks", "TipIn-v0", "--controllers", "PassThrough", "PID",
                  "--episodes", "2", "--no-bound", "--no-progress", "--out", str(tmp_path / "bench"))  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
-    rows = json.loads((tmp_path / "bench" / "benchmark.json").read_text())
+    rows = json.loads((tmp_path / "bench" / "benchmark.json").read_text())["rows"]
     assert {(r["controller"], r["compensator"]) for r in rows} == {
         (c, x) for c in ("PassThrough", "PID") for x in (0, 1)
     }

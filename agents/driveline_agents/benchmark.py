@@ -478,6 +478,22 @@ def _profile_plot(plt: Any, task: str, rows: list[dict[str, Any]], out: Path) ->
     return p
 
 
+#: ``benchmark.json``'s format (``benchmark_schema.json``, a JSON Schema): its name, and its version,
+#: which changes when a field changes meaning or goes away.
+SCHEMA = "driveline_agents/benchmark"
+SCHEMA_VERSION = 2
+SCHEMA_FILE = Path(__file__).with_name("benchmark_schema.json")
+
+
+def load_results(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``benchmark.json`` (``ValueError`` if it is not this version's format)."""
+    data = json.loads(Path(path).read_text())
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA or data.get("version") != SCHEMA_VERSION:
+        got = data.get("version") if isinstance(data, dict) else "a bare list (version 1)"
+        raise ValueError(f"{path}: not a {SCHEMA} version {SCHEMA_VERSION} file (got {got}): rerun make benchmark")
+    return data["rows"]
+
+
 def load_bound(path: Path) -> dict[str, dict[str, Any]]:
     """The achievable bound's row per task from its cache (``python -m driveline_agents.bound``,
     too slow to recompute in every benchmark run), in ``combine``'s form; empty if absent."""
@@ -656,7 +672,8 @@ def write(results: list[dict[str, Any]], out: Path) -> None:
     if any("iqm" not in r for r in results):
         add_statistics(results, agent_names())
     plain = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
-    (out / "benchmark.json").write_text(json.dumps(plain, indent=1) + "\n")
+    data = {"schema": SCHEMA, "version": SCHEMA_VERSION, "rows": plain}
+    (out / "benchmark.json").write_text(json.dumps(data, indent=1) + "\n")
     with (out / "benchmark.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(

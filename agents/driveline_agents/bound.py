@@ -534,7 +534,9 @@ def _row_name(row: dict[str, Any]) -> str:
 def write(data: dict[str, Any], out: Path, reference: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "bound.json").write_text(json.dumps(data, indent=1) + "\n")
-    ref = json.loads(reference.read_text()) if reference.exists() else []
+    from driveline_agents.benchmark import load_results
+
+    ref = load_results(reference) if reference.exists() else []
     (out / "bound.md").write_text("\n".join(markdown(data, ref)) + "\n")
 
 
