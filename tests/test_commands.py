@@ -41,7 +41,7 @@ SKIP_PAGES: dict[str, str] = {}
 SHELL_BLOCKS = {"sh", "console", "text"}
 #: The address and batch id the pages show; a run here uses its own server's.
 DOCS_ADDRESS = "127.0.0.1:50051"
-DOCS_BATCH = "b-4794a6d62af093fb"
+DOCS_BATCH = "b-BATCH-ID"
 BIN = ROOT / "target" / "release" / "driveline"
 
 
@@ -157,7 +157,7 @@ COVERAGE: dict[str, Run | Help | Elsewhere | Package | Make] = {
     ),
     # The gRPC service, through grpcurl against a server of this test.
     "grpcurl": Run(),
-    'grpcurl -plaintext -d \'{"batch_id": "b-4794a6d62af093fb", "actions": {"shape": [3, 1]': Run(
+    'grpcurl -plaintext -d \'{"batch_id": "b-BATCH-ID", "actions": {"shape": [3, 1]': Run(
         fails_with="does not match num_envs 2"
     ),
     "cargo run --release -p driveline --example client --": Run(
