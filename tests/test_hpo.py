@@ -29,3 +29,12 @@ def test_search_writes_a_zoo_entry_through_the_command(tmp_path: Path) -> None:
     entry = zoo.parse("sac", "driveline_env/TipIn-v0", entries["driveline_env/TipIn-v0"])
     check_hp("sac", entry.hp)
     assert entry.residual in (50.0, 100.0, 200.0, 400.0) and entry.n_timesteps >= 200
+
+
+def test_a_task_without_an_entry_is_a_clear_error() -> None:
+    import pytest
+
+    from driveline_agents import hpo
+
+    with pytest.raises(SystemExit, match="ppo.yml has no entry 'driveline_env/Nope-v0'"):
+        hpo.main(["--task", "Nope-v0", "--trials", "1", "--timesteps", "10"])

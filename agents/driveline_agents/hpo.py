@@ -143,7 +143,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=cli.count(0), default=0)
     ap.add_argument("--out", type=Path, default=Path("results/hpo"))
     a = ap.parse_args(argv)
-    r = search(a.algo, a.task, a.trials, a.timesteps, a.seed, a.out)
+    try:
+        r = search(a.algo, a.task, a.trials, a.timesteps, a.seed, a.out)
+    except (KeyError, FileNotFoundError) as e:  # no entry for the task, no file: say which
+        raise SystemExit(str(e).strip("'\"")) from None
     done = sum(t["state"] == "COMPLETE" for t in r["trials"])
     print(
         f"{a.algo} on {a.task}: best {r['best']['value']:.4g} (trial {r['best']['trial']}) {r['best']['params']}\n"
